@@ -1,0 +1,3 @@
+from rbpf.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,165 @@
+"""The rbpf command line. Heavy modules are imported inside the commands, so ``rbpf --help`` is instant.
+Known errors become one line on stderr and exit code 2; no traceback."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from rbpf.errors import RbpfError
+
+
+def _config_options(p: argparse.ArgumentParser) -> None:
+    from rbpf.config import Config
+
+    g = p.add_argument_group("parameters (GMapping names; also settable in --config TOML)")
+    g.add_argument("--config", metavar="TOML", help="configuration file; options given here override it")
+    for name in Config.field_names():
+        if name in ("particles", "seed"):
+            continue
+        g.add_argument(f"--{name}", dest=f"cfg_{name}", metavar="V", default=None, help=argparse.SUPPRESS)
+    g.add_argument("--particles", dest="cfg_particles", type=int, metavar="N", default=None,
+                   help="number of particles (30)")
+    g.add_argument("--seed", dest="cfg_seed", type=int, metavar="S", default=None, help="random seed (0)")
+    p.epilog = ("Every parameter is an option of the same name, e.g. --linearUpdate 0.5 --delta 0.05: "
+                + ", ".join(n for n in Config.field_names() if n not in ("particles", "seed")))
+
+
+def _config_from(args):
+    from rbpf.config import Config
+
+    cfg = Config.load(args.config) if getattr(args, "config", None) else Config()
+    over = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
+    if over:
+        d = {f: getattr(cfg, f) for f in Config.field_names()}
+        d.update(over)
+        cfg = Config.from_dict(d, "command line")
+    return cfg
+
+
+def _common_log(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", nargs="?", help="CARMEN log (.clf/.log, optionally .gz); the bundled sample if omitted")
+    p.add_argument("--skip-bad-lines", action="store_true",
+                   help="read on past malformed lines and report how many were skipped, by reason")
+
+
+def cmd_map(args) -> int:
+    from rbpf.pipeline import MapJob
+
+    cfg = _config_from(args)
+    if args.resolution is not None:
+        cfg = cfg.replace(delta=args.resolution)
+    m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines).run()
+    _report_skipped(m)
+    print(f"map: {m['scans_integrated']} scans -> {args.out}/map.pgm ({m['map']['width']}x{m['map']['height']} "
+          f"cells of {cfg.delta} m), {m['wall_s']:.1f} s")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from rbpf.pipeline import RunJob
+
+    cfg = _config_from(args)
+    m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines).run()
+    _report_skipped(m)
+    print(f"run: {m['scans']} scans, {m['updates']} updates, {m['resamplings']} resamplings, "
+          f"{m['wall_s']:.1f} s -> {args.out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from rbpf.evaluate import evaluate_files
+
+    r = evaluate_files(args.trajectory, args.relations)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(f"relations   {r['matched']} of {r['total']} matched (coverage {r['coverage']:.3f})")
+        print(f"translation {r['trans_mean']:.4f} +- {r['trans_std']:.4f} m   "
+              f"(squared {r['trans2_mean']:.5f} +- {r['trans2_std']:.5f} m^2)")
+        print(f"rotation    {r['rot_mean']:.4f} +- {r['rot_std']:.4f} deg "
+              f"(squared {r['rot2_mean']:.4f} +- {r['rot2_std']:.4f} deg^2)")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from rbpf.sim import SimConfig, simulate
+
+    sc = SimConfig(seed=args.seed, loops=args.loops, beams=args.beams, fov_deg=args.fov,
+                   odom_noise=not args.exact_odometry)
+    info = simulate(args.out, sc, gzip_log=args.gzip)
+    print(f"simulate: {info['scans']} scans -> {info['log']}")
+    return 0
+
+
+def _report_skipped(m) -> None:
+    skipped = m.get("read", {}).get("lines_skipped", {})
+    if skipped:
+        total = sum(skipped.values())
+        parts = ", ".join(f"{n} {r}" for r, n in sorted(skipped.items()))
+        print(f"warning: {total} lines skipped: {parts}", file=sys.stderr)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rbpf", description="2D laser SLAM: a Rao-Blackwellized particle filter "
+                                "over copy-on-write occupancy grids (GMapping family).")
+    from rbpf import __version__
+
+    p.add_argument("--version", action="version", version=f"rbpf {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("run", help="SLAM: the particle filter on a log -> corrected trajectory and map")
+    _common_log(s)
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _config_options(s)
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("map", help="mapping with known poses (raw odometry or a trajectory file)")
+    _common_log(s)
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--poses", default="odometry", metavar="odometry|FILE",
+                   help="'odometry' (default) or a 't x y theta' trajectory file (e.g. a run's trajectory.txt)")
+    s.add_argument("--resolution", type=float, default=None, metavar="M", help="cell size in metres (delta, 0.05)")
+    _config_options(s)
+    s.set_defaults(func=cmd_map)
+
+    s = sub.add_parser("eval", help="relative-pose error against a benchmark relations file (Kuemmerle 2009)")
+    s.add_argument("trajectory", help="'t x y theta' trajectory (a run's trajectory.txt)")
+    s.add_argument("relations", help="relations file 't1 t2 x y z roll pitch yaw'")
+    s.add_argument("--json", action="store_true", help="print the figures as JSON")
+    s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser("simulate", help="make a log with ground truth: walls, a looping path, laser, drifting odometry")
+    s.add_argument("--out", required=True, metavar="DIR")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--loops", type=int, default=2, help="times round the loop")
+    s.add_argument("--beams", type=int, default=181)
+    s.add_argument("--fov", type=float, default=180.0, help="field of view (degrees)")
+    s.add_argument("--exact-odometry", action="store_true", help="odometry equal to the ground truth")
+    s.add_argument("--gzip", action="store_true", help="write the log gzipped")
+    s.set_defaults(func=cmd_simulate)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except RbpfError as e:
+        print(f"rbpf {args.command}: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print(f"rbpf {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

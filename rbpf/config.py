@@ -1,0 +1,159 @@
+"""The run configuration: one frozen dataclass, GMapping's parameter names and defaults.
+
+Read from TOML (``--config``), every field also a CLI option of the same name (``--linearUpdate 0.5``).
+An unknown key is an error naming the key and the nearest known one. The effective config (with maxRange
+and maxUrange filled in from the log) is written beside the results as ``config.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, fields
+
+from rbpf.errors import ConfigError
+
+try:  # Python 3.11+
+    import tomllib as _toml
+except ModuleNotFoundError:  # pragma: no cover - 3.10
+    import tomli as _toml
+
+
+@dataclass(frozen=True)
+class Config:
+    # filter
+    particles: int = 30
+    seed: int = 0
+    # map
+    delta: float = 0.05                 # cell size (m)
+    maxRange: float | None = None       # readings at or above: no return (from the log when not set)
+    maxUrange: float | None = None      # rays are cut here (from the log when not set)
+    # scan matcher (GMapping names)
+    sigma: float = 0.05                 # score: exp(-d^2 / sigma)
+    kernelSize: int = 1                 # cells searched around each beam end point
+    lstep: float = 0.05                 # initial linear step of the hill climb (m)
+    astep: float = 0.05                 # initial angular step (rad)
+    iterations: int = 5                 # step halvings
+    lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam
+    ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * particles))
+    lskip: int = 0                      # use one beam in lskip + 1 for matching
+    fullnessThreshold: float = 0.1      # a cell with hits / visits above this is occupied for matching
+    # motion model (odometry model, Probabilistic Robotics 5.4)
+    srr: float = 0.1                    # translation error from translation
+    srt: float = 0.2                    # translation error from rotation
+    str: float = 0.1                    # rotation error from translation
+    stt: float = 0.2                    # rotation error from rotation
+    # update gating
+    linearUpdate: float = 1.0
+    angularUpdate: float = 0.5
+    temporalUpdate: float = -1.0
+    # resampling
+    resampleThreshold: float = 0.5
+    # improved proposal (Grisetti, Stachniss, Burgard 2007)
+    minimumScore: float = 0.0
+    llsamplerange: float = 0.01
+    llsamplestep: float = 0.01
+    lasamplerange: float = 0.005
+    lasamplestep: float = 0.005
+    # inverse sensor model (log-odds)
+    lOcc: float = 0.85
+    lFree: float = -0.4
+    lPrior: float = 0.0
+    lMin: float = -2.0
+    lMax: float = 3.5
+    mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
+    tileShift: int = 5                  # tiles of 2**tileShift cells a side
+
+    def __post_init__(self):
+        checks = [
+            ("particles", self.particles >= 1, "must be at least 1"),
+            ("delta", self.delta > 0, "must be a positive cell size in metres"),
+            ("kernelSize", self.kernelSize >= 0, "must be >= 0"),
+            ("iterations", self.iterations >= 0, "must be >= 0"),
+            ("lsigma", self.lsigma > 0, "must be > 0"),
+            ("sigma", self.sigma > 0, "must be > 0"),
+            ("ogain", self.ogain > 0, "must be > 0"),
+            ("lskip", self.lskip >= 0, "must be >= 0"),
+            ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
+            ("lMin", self.lMin < self.lMax, "must be below lMax"),
+            ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
+            ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
+            ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
+            ("lasamplestep", self.lasamplestep > 0, "must be > 0"),
+        ]
+        for name in ("maxRange", "maxUrange"):
+            v = getattr(self, name)
+            checks.append((name, v is None or (math.isfinite(v) and v > 0), "must be a positive number of metres"))
+        for name, ok, what in checks:
+            if not ok:
+                raise ConfigError(f"config: {name} = {getattr(self, name)!r} {what}")
+
+    # ---- construction ----------------------------------------------------------------------------
+    @classmethod
+    def field_names(cls):
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "config") -> "Config":
+        known = {f.name: f for f in fields(cls)}
+        out = {}
+        for k, v in d.items():
+            if k not in known:
+                near = difflib.get_close_matches(k, known, n=1, cutoff=0.0)
+                hint = f"; did you mean '{near[0]}'?" if near else ""
+                raise ConfigError(f"{source}: unknown key '{k}'{hint}")
+            out[k] = _coerce(known[k], v, source)
+        return cls(**out)
+
+    @classmethod
+    def load(cls, path) -> "Config":
+        try:
+            with open(path, "rb") as f:
+                d = _toml.load(f)
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+        except _toml.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        flat = {}
+        for k, v in d.items():  # allow [sections] for grouping
+            if isinstance(v, dict):
+                flat.update(v)
+            else:
+                flat[k] = v
+        return cls.from_dict(flat, str(path))
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+    def to_toml(self) -> str:
+        lines = ["# rbpf effective configuration (GMapping parameter names)"]
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                lines.append(f"# {f.name} = (from the log)")
+            elif isinstance(v, bool):
+                lines.append(f"{f.name} = {'true' if v else 'false'}")
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
+                lines.append(f"{f.name} = {v!r}")
+            else:
+                lines.append(f'{f.name} = "{v}"')
+        return "\n".join(lines) + "\n"
+
+
+def _coerce(f, v, source):
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    try:
+        if t.startswith("int"):
+            if isinstance(v, float) and not v.is_integer():
+                raise ValueError
+            return int(v)
+        if t.startswith("float"):
+            if v is None or (isinstance(v, str) and v.lower() in ("none", "auto", "")):
+                if "None" in t:
+                    return None
+                raise ValueError
+            return float(v)
+        return str(v)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{source}: {f.name} = {v!r} is not a valid {t.split(' ')[0]}") from None

@@ -1,0 +1,253 @@
+"""Copy-on-write tiled occupancy grids: one pool of tiles shared by many maps (one per particle).
+
+Layout: see :mod:`scanmatch.tiles`. Each map is a row of ``tables`` (``(N, TY, TX)`` tile ids, -1 = never
+observed). Tiles carry reference counts; ``fork`` shares every tile of the chosen maps in O(tiles);
+``make_writable`` gives a map private copies of the tiles a scan is about to touch (the first write to a
+shared tile copies it, a tile never observed is allocated); a tile whose count falls to zero goes back to
+the free list and is reused. Tables grow in every direction as scans reach new ground, so no map bounds are
+configured.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rbpf.raycast import ray_cells
+from scanmatch.tiles import HITS, LO, NCH, SX, SY, VISITS, empty_pool
+
+__all__ = ["GridSet", "LO", "HITS", "VISITS", "SX", "SY", "NCH"]
+
+
+@njit(cache=True)
+def _share(tables, ref):
+    for k in range(tables.shape[0]):
+        for ty in range(tables.shape[1]):
+            for tx in range(tables.shape[2]):
+                t = tables[k, ty, tx]
+                if t >= 0:
+                    ref[t] += 1
+
+
+@njit(cache=True)
+def _release(tables, ref, free_stack, free_top):
+    for k in range(tables.shape[0]):
+        for ty in range(tables.shape[1]):
+            for tx in range(tables.shape[2]):
+                t = tables[k, ty, tx]
+                if t >= 0:
+                    ref[t] -= 1
+                    if ref[t] == 0:
+                        free_stack[free_top[0]] = t
+                        free_top[0] += 1
+
+
+@njit(cache=True)
+def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y,
+                   inv_tile, seen, epoch):
+    """Give each map ``which[k]`` private tiles along its rays (laser at (lx[k], ly[k]), beam ends
+    ends_x/ends_y[k, b], NaN = no ray). Returns 0, or 1 when the pool ran out of free tiles (call again
+    after growing it: the work done so far stays done)."""
+    tsize = 1 << tshift
+    ntx = tables.shape[2]
+    nty = tables.shape[1]
+    buf_i = np.empty(8192, dtype=np.int64)  # a ray crosses fewer tiles than this (4096 tiles = 6.5 km)
+    buf_j = np.empty(8192, dtype=np.int64)
+    for q in range(which.shape[0]):
+        k = which[q]
+        epoch += 1
+        u0 = lx[q] * inv_tile
+        v0 = ly[q] * inv_tile
+        for b in range(ends_x.shape[1]):
+            ex = ends_x[q, b]
+            if ex != ex:
+                continue
+            n = ray_cells(u0, v0, ex * inv_tile, ends_y[q, b] * inv_tile, buf_i, buf_j)
+            for c in range(n):
+                tx = buf_i[c] - tox
+                ty = buf_j[c] - toy
+                if tx < 0 or ty < 0 or tx >= ntx or ty >= nty:
+                    continue
+                if seen[ty, tx] == epoch:
+                    continue
+                t = tables[k, ty, tx]
+                if t >= 0 and ref[t] == 1:
+                    seen[ty, tx] = epoch
+                    continue
+                if free_top[0] == 0:
+                    return 1, epoch
+                free_top[0] -= 1
+                new = free_stack[free_top[0]]
+                if t < 0:
+                    for a in range(tsize):
+                        for bb in range(tsize):
+                            for ch in range(pool.shape[3]):
+                                pool[new, a, bb, ch] = 0.0
+                else:
+                    pool[new] = pool[t]
+                    ref[t] -= 1
+                ref[new] = 1
+                tables[k, ty, tx] = new
+                seen[ty, tx] = epoch
+    return 0, epoch
+
+
+class GridSet:
+    """N occupancy grids sharing one tile pool.
+
+    resolution   cell size in metres
+    tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
+    """
+
+    def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256):
+        if resolution <= 0 or not math.isfinite(resolution):
+            raise ValueError(f"resolution must be a positive number of metres, got {resolution!r}")
+        self.resolution = float(resolution)
+        self.tile_shift = int(tile_shift)
+        self.tile_size = 1 << self.tile_shift
+        self.pool = empty_pool(capacity, self.tile_shift)
+        self.ref = np.zeros(capacity, dtype=np.int32)
+        self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
+        self.free_top = np.array([capacity], dtype=np.int64)
+        self.tox = 0
+        self.toy = 0
+        self.tables = np.full((n_maps, 1, 1), -1, dtype=np.int32)
+        self._seen = np.zeros((1, 1), dtype=np.int64)
+        self._epoch = 0
+
+    # ---- sizes -------------------------------------------------------------------------------------
+    @property
+    def n_maps(self) -> int:
+        return self.tables.shape[0]
+
+    @property
+    def capacity(self) -> int:
+        return self.pool.shape[0]
+
+    @property
+    def tiles_in_use(self) -> int:
+        return int(self.capacity - self.free_top[0])
+
+    @property
+    def tile_bytes(self) -> int:
+        return self.tile_size * self.tile_size * NCH * 4
+
+    def nbytes_in_use(self) -> int:
+        return self.tiles_in_use * self.tile_bytes + self.tables.nbytes
+
+    # ---- coordinates (the one place they are defined) --------------------------------------------------
+    def world_to_cell(self, x, y):
+        """Global cell indices (i, j) of world points (metres)."""
+        r = self.resolution
+        return np.floor(np.asarray(x) / r).astype(np.int64), np.floor(np.asarray(y) / r).astype(np.int64)
+
+    def cell_to_world(self, i, j):
+        """World coordinates of cell centres."""
+        r = self.resolution
+        return (np.asarray(i) + 0.5) * r, (np.asarray(j) + 0.5) * r
+
+    # ---- growth ------------------------------------------------------------------------------------
+    def _grow_pool(self, at_least: int) -> None:
+        old = self.capacity
+        new = max(int(old * 1.5) + 16, old + at_least)
+        pool = empty_pool(new, self.tile_shift)
+        pool[:old] = self.pool
+        self.pool = pool
+        ref = np.zeros(new, dtype=np.int32)
+        ref[:old] = self.ref
+        self.ref = ref
+        stack = np.empty(new, dtype=np.int32)
+        top = int(self.free_top[0])
+        stack[:top] = self.free_stack[:top]
+        added = np.arange(new - 1, old - 1, -1, dtype=np.int32)
+        stack[top:top + added.size] = added
+        self.free_stack = stack
+        self.free_top[0] = top + added.size
+
+    def ensure_bounds(self, xmin: float, ymin: float, xmax: float, ymax: float) -> None:
+        """Grow the tables so that the world box is covered (with a margin, so growth is rare)."""
+        tw = self.tile_size * self.resolution
+        t0x, t0y = int(math.floor(xmin / tw)), int(math.floor(ymin / tw))
+        t1x, t1y = int(math.floor(xmax / tw)), int(math.floor(ymax / tw))
+        n, ty, tx = self.tables.shape
+        if t0x >= self.tox and t0y >= self.toy and t1x < self.tox + tx and t1y < self.toy + ty and tx > 1:
+            return
+        m = 4
+        if tx == 1 and ty == 1 and np.all(self.tables < 0):
+            nx0, ny0, nx1, ny1 = t0x - m, t0y - m, t1x + m, t1y + m
+        else:
+            nx0 = min(self.tox, t0x - m) if t0x < self.tox else self.tox
+            ny0 = min(self.toy, t0y - m) if t0y < self.toy else self.toy
+            nx1 = max(self.tox + tx - 1, t1x + m) if t1x >= self.tox + tx else self.tox + tx - 1
+            ny1 = max(self.toy + ty - 1, t1y + m) if t1y >= self.toy + ty else self.toy + ty - 1
+        new = np.full((n, ny1 - ny0 + 1, nx1 - nx0 + 1), -1, dtype=np.int32)
+        ox, oy = self.tox - nx0, self.toy - ny0
+        new[:, oy:oy + ty, ox:ox + tx] = self.tables
+        self.tables = new
+        self.tox, self.toy = nx0, ny0
+        self._seen = np.zeros(new.shape[1:], dtype=np.int64)
+
+    # ---- copy on write -------------------------------------------------------------------------------
+    def fork(self, parents) -> None:
+        """Replace the maps by copies of maps ``parents`` (resampling): every tile shared, none copied."""
+        parents = np.asarray(parents, dtype=np.int64)
+        new = self.tables[parents]
+        _share(new, self.ref)
+        _release(self.tables, self.ref, self.free_stack, self.free_top)
+        self.tables = new
+
+    def release(self) -> None:
+        """Drop every map (tile counts return to zero)."""
+        _release(self.tables, self.ref, self.free_stack, self.free_top)
+        self.tables = np.full_like(self.tables, -1)
+
+    def make_writable(self, which, lx, ly, ends_x, ends_y) -> None:
+        """Private tiles for maps ``which`` along rays from (lx[q], ly[q]) to ends (NaN = no ray)."""
+        which = np.ascontiguousarray(which, dtype=np.int64)
+        inv_tile = 1.0 / (self.tile_size * self.resolution)
+        while True:
+            status, self._epoch = _make_writable(
+                self.pool, self.ref, self.free_stack, self.free_top, self.tables, which, self.tox, self.toy,
+                self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch)
+            if status == 0:
+                return
+            self._grow_pool(ends_x.shape[0] * 16)
+
+    # ---- export ------------------------------------------------------------------------------------
+    def extent_cells(self, k: int):
+        """(i0, j0, i1, j1) global cell bounds (inclusive-exclusive) of map k's observed tiles, or None."""
+        ty, tx = np.nonzero(self.tables[k] >= 0)
+        if ty.size == 0:
+            return None
+        t = self.tile_size
+        return ((tx.min() + self.tox) * t, (ty.min() + self.toy) * t,
+                (tx.max() + 1 + self.tox) * t, (ty.max() + 1 + self.toy) * t)
+
+    def window(self, k: int, i0: int, j0: int, width: int, height: int, channel: int = LO,
+               fill: float = 0.0) -> np.ndarray:
+        """Dense float32 copy of one channel of map k for cells [i0, i0+width) x [j0, j0+height);
+        row 0 = lowest y. Cells in tiles never observed get ``fill``."""
+        out = np.full((height, width), fill, dtype=np.float32)
+        _copy_window(self.pool, self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, channel, out)
+        return out
+
+
+@njit(cache=True)
+def _copy_window(pool, table, tox, toy, tshift, i0, j0, channel, out):
+    m = (1 << tshift) - 1
+    h, w = out.shape
+    for r in range(h):
+        j = j0 + r
+        ty = (j >> tshift) - toy
+        if ty < 0 or ty >= table.shape[0]:
+            continue
+        for c in range(w):
+            i = i0 + c
+            tx = (i >> tshift) - tox
+            if tx < 0 or tx >= table.shape[1]:
+                continue
+            t = table[ty, tx]
+            if t >= 0:
+                out[r, c] = pool[t, j & m, i & m, channel]

@@ -1,0 +1,354 @@
+"""Streaming reader of CARMEN logs (.clf, .log, optionally gzipped).
+
+Conventions (see datasets/README.md):
+- Timestamps are the ipc timestamps (third token from the end), kept as the printed string too.
+- FLASER/RLASER lines carry no angles. Their beams cover 180 degrees, centred on the laser's forward axis:
+  beam k of n is at (k - (n-1)/2) * step, with step = pi/(n-1) for odd n (181 -> -90..+90 degrees in 1 degree
+  steps) and pi/n for even n (180 -> -89.5..+89.5). ``PARAM laser_front_laser_resolution`` (degrees), when
+  present, sets the step of the front laser instead. ROBOTLASER1/2 lines state start angle and resolution.
+- The laser's mounting pose in the robot frame is the relative pose between the laser pose and the robot
+  (odometry) pose printed in the line. When the two are equal, ``PARAM robot_frontlaser_offset``
+  (``robot_rearlaser_offset`` for RLASER, facing backwards) gives it.
+- Odometry at a scan: ODOM messages interpolated at the scan's timestamp when two of them bracket it within
+  ``max_odom_gap`` seconds, else the odometry fields of the laser line itself.
+- File order is not time order (intel.clf steps back by up to 0.9 s): scans are re-ordered in a bounded
+  window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
+"""
+
+from __future__ import annotations
+
+import bisect
+import gzip
+import heapq
+import io
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rbpf.errors import InputError, LogFormatError
+from rbpf.logs.scan import Scan
+
+LASER_TYPES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
+KNOWN_TYPES = LASER_TYPES + ("ODOM", "PARAM")
+
+
+def wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def relative_pose(a, b):
+    """The pose of b in the frame of a (both (x, y, theta))."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return (c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2]))
+
+
+@dataclass
+class ReadStats:
+    """What a read saw: message counts, skipped lines by reason, odometry sources."""
+
+    messages: Counter = field(default_factory=Counter)
+    unknown: Counter = field(default_factory=Counter)
+    skipped: Counter = field(default_factory=Counter)
+    odom_source: Counter = field(default_factory=Counter)
+    comments: int = 0
+    scans: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "messages": dict(self.messages),
+            "unknown_types_skipped": dict(self.unknown),
+            "lines_skipped": dict(self.skipped),
+            "odometry_source": dict(self.odom_source),
+            "comments": self.comments,
+            "scans": self.scans,
+        }
+
+    def skipped_summary(self) -> str:
+        if not self.skipped:
+            return "no lines skipped"
+        total = sum(self.skipped.values())
+        parts = ", ".join(f"{n} {reason}" for reason, n in sorted(self.skipped.items()))
+        return f"{total} lines skipped: {parts}"
+
+
+def open_text_lines(path):
+    """Yield (line_number, bytes) of a plain or gzipped file, checking the path first."""
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise InputError(f"{p}: no such file")
+    if os.path.isdir(p):
+        raise InputError(f"{p}: is a directory, expected a log file")
+    try:
+        raw = open(p, "rb")
+    except OSError as e:
+        raise InputError(f"{p}: cannot open: {e.strerror}") from None
+    with raw:
+        head = raw.read(2)
+        raw.seek(0)
+        stream = gzip.GzipFile(fileobj=raw) if head == b"\x1f\x8b" else raw
+        reader = io.BufferedReader(stream, 1 << 20) if stream is not raw else raw
+        n = 0
+        while True:
+            try:
+                line = reader.readline()
+            except (EOFError, gzip.BadGzipFile, OSError, Exception) as e:  # zlib.error is not an OSError
+                raise LogFormatError(p, n + 1, f"compressed stream is damaged or cut short ({e})", "gzip cut short") from None
+            if not line:
+                return
+            n += 1
+            yield n, line
+
+
+class _Bad(Exception):
+    def __init__(self, what, reason):
+        self.what, self.reason = what, reason
+
+
+def _floats(tokens, what):
+    try:
+        return np.array(tokens, dtype=np.float64)
+    except ValueError:
+        for t in tokens:
+            try:
+                float(t)
+            except ValueError:
+                raise _Bad(f"{what}: '{t[:20]}' is not a number", "non-numeric field") from None
+        raise _Bad(f"{what}: not a number", "non-numeric field") from None
+
+
+def _finite_pose(vals, what):
+    if not np.all(np.isfinite(vals)):
+        raise _Bad(f"{what} is not finite", "non-finite pose")
+    return vals
+
+
+class CarmenReader:
+    """Iterate over the laser scans of a CARMEN log in time order.
+
+    ``skip_bad_lines``: read on past malformed lines, counting them in ``stats.skipped`` by reason; without
+    it the first malformed line raises LogFormatError("FILE:LINE: what is wrong").
+    """
+
+    def __init__(self, path, *, skip_bad_lines: bool = False, reorder_window: float = 5.0,
+                 max_odom_gap: float = 1.0):
+        self.path = os.fspath(path)
+        self.skip_bad_lines = skip_bad_lines
+        self.reorder_window = float(reorder_window)
+        self.max_odom_gap = float(max_odom_gap)
+        self.stats = ReadStats()
+        self.params: dict[str, str] = {}
+        self._angle_cache: dict[tuple, np.ndarray] = {}
+
+    # ---- parsing of one line -------------------------------------------------------------------------
+    def _angles(self, n: int, start: float, step: float) -> np.ndarray:
+        key = (n, start, step)
+        a = self._angle_cache.get(key)
+        if a is None:
+            a = start + step * np.arange(n, dtype=np.float64)
+            a.setflags(write=False)
+            self._angle_cache[key] = a
+        return a
+
+    def _flaser_angles(self, n: int, kind: str) -> np.ndarray:
+        step = math.pi / (n - 1) if (n % 2 == 1 and n > 1) else math.pi / max(n, 1)
+        if kind == "FLASER" and "laser_front_laser_resolution" in self.params:
+            try:
+                step = math.radians(float(self.params["laser_front_laser_resolution"]))
+            except ValueError:
+                pass
+        if kind == "RLASER" and "laser_rear_laser_resolution" in self.params:
+            try:
+                step = math.radians(float(self.params["laser_rear_laser_resolution"]))
+            except ValueError:
+                pass
+        return self._angles(n, -0.5 * (n - 1) * step, step)
+
+    def _mount(self, laser, robot, kind):
+        rel = relative_pose(robot, laser)
+        if abs(rel[0]) + abs(rel[1]) + abs(rel[2]) > 1e-4:
+            return np.array(rel)
+        key = "robot_rearlaser_offset" if kind in ("RLASER", "ROBOTLASER2") and kind == "RLASER" else "robot_frontlaser_offset"
+        try:
+            off = float(self.params.get(key, "0"))
+        except ValueError:
+            off = 0.0
+        if not math.isfinite(off):
+            off = 0.0
+        return np.array([off, 0.0, math.pi if kind == "RLASER" else 0.0])
+
+    def _parse_laser(self, kind, tok, lineno):
+        if kind in ("FLASER", "RLASER"):
+            if len(tok) < 2:
+                raise _Bad(f"{kind}: truncated line, no beam count", "truncated line")
+            try:
+                n = int(tok[1])
+            except ValueError:
+                raise _Bad(f"{kind}: beam count '{tok[1][:20]}' is not an integer", "bad beam count") from None
+            if n <= 0:
+                raise _Bad(f"{kind}: beam count {n} must be positive", "bad beam count")
+            need = n + 11
+            if len(tok) != need:
+                reason = "truncated line" if len(tok) < need else "extra fields"
+                raise _Bad(f"{kind}: {n} beams need {need} fields, found {len(tok)}", reason)
+            ranges = _floats(tok[2:2 + n], f"{kind} range reading")
+            poses = _finite_pose(_floats(tok[2 + n:8 + n], f"{kind} pose"), f"{kind} pose")
+            stamp_str = tok[8 + n]
+            angles = self._flaser_angles(n, kind)
+            max_range = math.nan
+        else:  # ROBOTLASER1/2
+            if len(tok) < 10:
+                raise _Bad(f"{kind}: truncated line", "truncated line")
+            head = _floats(tok[2:7], f"{kind} header")
+            try:
+                n = int(tok[8])
+            except ValueError:
+                raise _Bad(f"{kind}: beam count '{tok[8][:20]}' is not an integer", "bad beam count") from None
+            if n <= 0 or len(tok) < 10 + n:
+                raise _Bad(f"{kind}: beam count {n} does not fit the line ({len(tok)} fields)", "bad beam count")
+            try:
+                m = int(tok[9 + n])
+            except ValueError:
+                raise _Bad(f"{kind}: remission count '{tok[9 + n][:20]}' is not an integer", "bad beam count") from None
+            need = 10 + n + m + 14
+            if m < 0 or len(tok) != need:
+                reason = "truncated line" if len(tok) < need else "extra fields"
+                raise _Bad(f"{kind}: {n} beams and {m} remissions need {need} fields, found {len(tok)}", reason)
+            ranges = _floats(tok[9:9 + n], f"{kind} range reading")
+            p0 = 10 + n + m
+            poses = _finite_pose(_floats(tok[p0:p0 + 6], f"{kind} pose"), f"{kind} pose")
+            start, _fov, res, max_range = head[0], head[1], head[2], head[3]
+            if not (math.isfinite(start) and math.isfinite(res) and res != 0.0):
+                raise _Bad(f"{kind}: start angle / resolution not usable", "bad angles")
+            stamp_str = tok[-3]
+            angles = self._angles(n, float(start), float(res))
+        try:
+            stamp = float(stamp_str)
+        except ValueError:
+            raise _Bad(f"{kind}: timestamp '{stamp_str[:20]}' is not a number", "non-numeric field") from None
+        if not math.isfinite(stamp):
+            raise _Bad(f"{kind}: timestamp is not finite", "non-finite timestamp")
+        laser = tuple(poses[0:3])
+        robot = tuple(poses[3:6])
+        mount = self._mount(laser, robot, kind)
+        return stamp, stamp_str, ranges.astype(np.float32), angles, mount, np.array(robot), float(max_range)
+
+    # ---- the stream ----------------------------------------------------------------------------------
+    def __iter__(self):
+        odom_t: list[float] = []
+        odom_p: list[tuple] = []
+        pending: list = []  # heap of (stamp, seq, payload)
+        newest = -math.inf
+        last_emitted = -math.inf
+        last_str = None
+        seq = 0
+        st = self.stats
+
+        def emit(item):
+            nonlocal last_emitted, last_str
+            stamp, _, (stamp_str, ranges, angles, mount, robot, max_range, lineno) = item
+            if stamp < last_emitted:
+                st.skipped["out of time order beyond the reorder window"] += 1
+                return None
+            if stamp_str == last_str:
+                st.skipped["duplicate timestamp"] += 1
+                return None
+            odom = self._odom_at(stamp, odom_t, odom_p)
+            if odom is None:
+                odom = robot
+                st.odom_source["laser line"] += 1
+            else:
+                st.odom_source["ODOM interpolated"] += 1
+            last_emitted, last_str = stamp, stamp_str
+            # drop odometry that no later scan can need
+            cut = bisect.bisect_left(odom_t, stamp - self.reorder_window - self.max_odom_gap)
+            if cut > 1000:
+                del odom_t[:cut - 1], odom_p[:cut - 1]
+            st.scans += 1
+            return Scan(stamp, stamp_str, ranges, angles, mount, odom, max_range, lineno)
+
+        for lineno, raw in open_text_lines(self.path):
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                self._bad(lineno, "bytes that are not UTF-8", "not UTF-8")
+                continue
+            text = text.strip()
+            if not text:
+                continue
+            if text[0] == "#":
+                st.comments += 1
+                continue
+            tok = text.split()
+            kind = tok[0]
+            try:
+                if kind in LASER_TYPES:
+                    stamp, stamp_str, ranges, angles, mount, robot, max_range = self._parse_laser(kind, tok, lineno)
+                    st.messages[kind] += 1
+                    heapq.heappush(pending, (stamp, seq, (stamp_str, ranges, angles, mount, robot, max_range, lineno)))
+                    seq += 1
+                    newest = max(newest, stamp)
+                elif kind == "ODOM":
+                    if len(tok) != 10:
+                        raise _Bad(f"ODOM: needs 10 fields, found {len(tok)}",
+                                   "truncated line" if len(tok) < 10 else "extra fields")
+                    v = _floats([tok[1], tok[2], tok[3], tok[7]], "ODOM field")
+                    _finite_pose(v, "ODOM pose")
+                    st.messages[kind] += 1
+                    t = float(v[3])
+                    if odom_t and t < odom_t[-1]:
+                        i = bisect.bisect_right(odom_t, t)
+                        odom_t.insert(i, t)
+                        odom_p.insert(i, (v[0], v[1], v[2]))
+                    else:
+                        odom_t.append(t)
+                        odom_p.append((v[0], v[1], v[2]))
+                    newest = max(newest, t)
+                elif kind == "PARAM":
+                    if len(tok) < 3:
+                        raise _Bad("PARAM: needs a name and a value", "truncated line")
+                    self.params[tok[1]] = tok[2]
+                    st.messages[kind] += 1
+                else:
+                    st.unknown[kind] += 1
+                    continue
+            except _Bad as b:
+                self._bad(lineno, b.what, b.reason)
+                continue
+            while pending and pending[0][0] < newest - self.reorder_window:
+                s = emit(heapq.heappop(pending))
+                if s is not None:
+                    yield s
+        while pending:
+            s = emit(heapq.heappop(pending))
+            if s is not None:
+                yield s
+        if st.scans == 0:
+            raise InputError(f"{self.path}: no laser messages (FLASER, RLASER, ROBOTLASER1, ROBOTLASER2) could be read"
+                             + (f"; {st.skipped_summary()}" if st.skipped else ""))
+
+    def _bad(self, lineno, what, reason):
+        if not self.skip_bad_lines:
+            raise LogFormatError(self.path, lineno, what, reason)
+        self.stats.skipped[reason] += 1
+
+    def _odom_at(self, t, odom_t, odom_p):
+        i = bisect.bisect_right(odom_t, t)
+        if i == 0 or i >= len(odom_t) + 1:
+            return None
+        t0 = odom_t[i - 1]
+        if t0 == t:
+            return np.array(odom_p[i - 1])
+        if i == len(odom_t):
+            return None
+        t1 = odom_t[i]
+        if t1 - t0 > self.max_odom_gap:
+            return None
+        a = (t - t0) / (t1 - t0)
+        p0, p1 = odom_p[i - 1], odom_p[i]
+        return np.array([p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]),
+                         wrap(p0[2] + a * wrap(p1[2] - p0[2]))])

@@ -1,0 +1,148 @@
+"""The known-pose mapper: integrates laser scans into occupancy grids (the only module that writes cells).
+
+Inverse sensor model in log-odds (binary Bayes filter, Probabilistic Robotics 4.2 / 9.2; the seeds' formula):
+``l_t = clamp(l_{t-1} + inverse_model - l_0, lMin, lMax)``, inverse_model = ``lOcc`` for the end cell of a
+hit and ``lFree`` for the cells the ray crossed before it. The counting (reflection) model is kept beside it:
+``hits / visits`` per cell, and the mean hit point, which the scan matcher uses.
+
+Per beam, with the laser at its world pose:
+- NaN, inf and readings <= 0 are ignored;
+- a reading at or above ``maxRange`` is a no-hit: it clears free space up to ``maxUrange``;
+- a reading above ``maxUrange`` clears free space up to ``maxUrange`` and marks nothing;
+- otherwise the cells from the laser's cell up to (not including) the end cell are free, the end cell is hit.
+Rays are traced exactly cell by cell (:func:`rbpf.raycast.ray_cells`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from rbpf.raycast import max_cells, ray_cells
+from scanmatch.tiles import HITS, LO, SX, SY, VISITS
+
+
+class SensorModel(NamedTuple):
+    l_occ: float = 0.85       # log-odds of a hit cell (p = 0.70)
+    l_free: float = -0.4      # log-odds of a crossed cell (p = 0.40)
+    l_0: float = 0.0          # prior log-odds (p = 0.5)
+    l_min: float = -2.0       # clamping bounds (p = 0.12 .. 0.97)
+    l_max: float = 3.5
+    max_range: float = 80.0   # readings at or above: no hit
+    max_urange: float = 80.0  # rays are cut here
+
+
+@njit(cache=True, inline="always")
+def _laser_pose(px, py, pt, mx, my, mt):
+    c = math.cos(pt)
+    s = math.sin(pt)
+    return px + c * mx - s * my, py + s * mx + c * my, pt + mt
+
+
+@njit(cache=True)
+def beam_ends(poses, mount, ranges, angles, max_range, max_urange):
+    """Laser origins (N,) and the world end points (N, B) of each beam's ray (NaN where the beam is ignored),
+    plus a hit flag per beam (the same for every pose)."""
+    n = poses.shape[0]
+    nb = ranges.shape[0]
+    lx = np.empty(n)
+    ly = np.empty(n)
+    ex = np.empty((n, nb))
+    ey = np.empty((n, nb))
+    hit = np.zeros(nb, dtype=np.bool_)
+    length = np.empty(nb)
+    for b in range(nb):
+        r = ranges[b]
+        if not (r > 0.0) or math.isinf(r):
+            length[b] = math.nan
+            continue
+        if r >= max_range or r > max_urange:
+            length[b] = max_urange
+        else:
+            length[b] = r
+            hit[b] = True
+    for k in range(n):
+        x, y, t = _laser_pose(poses[k, 0], poses[k, 1], poses[k, 2], mount[0], mount[1], mount[2])
+        lx[k] = x
+        ly[k] = y
+        for b in range(nb):
+            L = length[b]
+            if L != L:
+                ex[k, b] = math.nan
+                ey[k, b] = math.nan
+            else:
+                a = t + angles[b]
+                ex[k, b] = x + L * math.cos(a)
+                ey[k, b] = y + L * math.sin(a)
+    return lx, ly, ex, ey, hit
+
+
+@njit(cache=True, parallel=True)
+def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, l_occ, l_free, l_0, l_min, l_max,
+               nbuf):
+    m = (1 << shift) - 1
+    inv = 1.0 / res
+    d_occ = l_occ - l_0
+    d_free = l_free - l_0
+    for q in prange(which.shape[0]):
+        k = which[q]
+        bi = np.empty(nbuf, dtype=np.int64)
+        bj = np.empty(nbuf, dtype=np.int64)
+        for b in range(ex.shape[1]):
+            x1 = ex[q, b]
+            if x1 != x1:
+                continue
+            y1 = ey[q, b]
+            n = ray_cells(lx[q] * inv, ly[q] * inv, x1 * inv, y1 * inv, bi, bj)
+            last = n - 1 if hit[b] else n
+            for c in range(last):
+                i = bi[c]
+                j = bj[c]
+                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+                v = pool[t, j & m, i & m, LO] + d_free
+                pool[t, j & m, i & m, LO] = min(max(v, l_min), l_max)
+                pool[t, j & m, i & m, VISITS] += 1.0
+            if hit[b]:
+                i = bi[n - 1]
+                j = bj[n - 1]
+                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+                v = pool[t, j & m, i & m, LO] + d_occ
+                pool[t, j & m, i & m, LO] = min(max(v, l_min), l_max)
+                pool[t, j & m, i & m, VISITS] += 1.0
+                pool[t, j & m, i & m, HITS] += 1.0
+                pool[t, j & m, i & m, SX] += x1 - i * res
+                pool[t, j & m, i & m, SY] += y1 - j * res
+
+
+def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorModel) -> None:
+    """Integrate one scan into maps ``which`` of ``grids`` (a GridSet), the robot at ``poses[q]`` for map
+    ``which[q]``. One call does all maps: copies shared tiles first, then writes in parallel."""
+    which = np.ascontiguousarray(which, dtype=np.int64)
+    poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
+    if poses.shape[0] != which.shape[0]:
+        raise ValueError(f"{poses.shape[0]} poses for {which.shape[0]} maps")
+    ranges = np.ascontiguousarray(ranges, dtype=np.float64)
+    angles = np.ascontiguousarray(angles, dtype=np.float64)
+    if ranges.shape != angles.shape:
+        raise ValueError(f"{ranges.shape[0]} ranges but {angles.shape[0]} beam angles")
+    mount = np.ascontiguousarray(mount, dtype=np.float64)
+    lx, ly, ex, ey, hit = beam_ends(poses, mount, ranges, angles, float(model.max_range), float(model.max_urange))
+    with np.errstate(invalid="ignore"):
+        fx = ex[np.isfinite(ex)]
+        fy = ey[np.isfinite(ey)]
+    xs = np.concatenate([lx, fx])
+    ys = np.concatenate([ly, fy])
+    grids.ensure_bounds(xs.min(), ys.min(), xs.max(), ys.max())
+    grids.make_writable(which, lx, ly, ex, ey)
+    nbuf = max_cells(model.max_urange / grids.resolution + 2)
+    _integrate(grids.pool, grids.tables, which, grids.tox, grids.toy, grids.tile_shift, grids.resolution,
+               lx, ly, ex, ey, hit, float(model.l_occ), float(model.l_free), float(model.l_0),
+               float(model.l_min), float(model.l_max), nbuf)
+
+
+def probability(lo: np.ndarray) -> np.ndarray:
+    """Occupancy probability from log-odds: p = 1 - 1 / (1 + exp(l))."""
+    return 1.0 - 1.0 / (1.0 + np.exp(lo))

@@ -1,0 +1,181 @@
+"""Results on disk: maps (ROS map_server PGM + YAML, PNG, NPY) and trajectories, every file written
+atomically (a temporary file in the same folder, then a rename)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import struct
+import tempfile
+import zlib
+
+import numpy as np
+
+from rbpf.errors import OutputError
+
+
+def ensure_dir(path) -> str:
+    p = os.fspath(path)
+    try:
+        os.makedirs(p, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{p}: cannot create the output folder: {e.strerror}") from None
+    if not os.access(p, os.W_OK):
+        raise OutputError(f"{p}: the output folder is not writable")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_open(path, mode="w"):
+    """Open a temporary file beside ``path``; on success it replaces ``path`` in one rename."""
+    d = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write: {e.strerror}") from None
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path, text: str) -> None:
+    with atomic_open(path, "w") as f:
+        f.write(text)
+
+
+def write_json(path, obj) -> None:
+    write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_npy(path, arr) -> None:
+    with atomic_open(path, "wb") as f:
+        np.save(f, arr)
+
+
+# ---- maps ------------------------------------------------------------------------------------------
+OCCUPIED_THRESH = 0.65
+FREE_THRESH = 0.196
+
+
+def map_image(prob: np.ndarray) -> np.ndarray:
+    """8-bit image of an occupancy map (row 0 = lowest y in, row 0 = top of the image out).
+
+    map_server convention (negate 0): pixel value v means occupancy (255 - v) / 255; unknown (NaN) = 205.
+    """
+    img = np.full(prob.shape, 205, dtype=np.uint8)
+    known = np.isfinite(prob)
+    img[known] = np.clip(np.rint(255.0 * (1.0 - prob[known])), 0, 254).astype(np.uint8)
+    return img[::-1].copy()
+
+
+def _png_bytes(img: np.ndarray) -> bytes:
+    """A PNG (8-bit grey, or RGB when img has 3 channels) made with zlib alone."""
+    h, w = img.shape[:2]
+    colour = 2 if img.ndim == 3 else 0
+    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(h))
+
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+
+
+def write_png(path, img: np.ndarray) -> None:
+    img = np.ascontiguousarray(img, dtype=np.uint8)
+    with atomic_open(path, "wb") as f:
+        f.write(_png_bytes(img))
+
+
+def write_map(out_dir, prob: np.ndarray, origin_xy, resolution: float, name: str = "map") -> dict:
+    """Write ``name``.pgm/.yaml/.png/.npy. ``prob``: occupancy probabilities (NaN = never observed), row 0 =
+    lowest y; ``origin_xy``: world coordinates of the lower-left corner of cell [0, 0]."""
+    img = map_image(prob)
+    h, w = img.shape
+    pgm = os.path.join(out_dir, f"{name}.pgm")
+    with atomic_open(pgm, "wb") as f:
+        f.write(b"P5\n# rbpf occupancy map\n%d %d\n255\n" % (w, h))
+        f.write(img.tobytes())
+    write_png(os.path.join(out_dir, f"{name}.png"), img)
+    write_npy(os.path.join(out_dir, f"{name}.npy"), prob.astype(np.float32))
+    yaml = (f"image: {name}.pgm\nresolution: {resolution:.6f}\n"
+            f"origin: [{origin_xy[0]:.6f}, {origin_xy[1]:.6f}, 0.000000]\n"
+            f"negate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\n"
+            f"# {name}.npy: float32 occupancy probabilities, NaN = never observed, row 0 = lowest y,\n"
+            f"# cell [r, c] centred at origin + ((c + 0.5) * resolution, (r + 0.5) * resolution)\n"
+            f"npy: {name}.npy\nwidth: {w}\nheight: {h}\n")
+    write_text(os.path.join(out_dir, f"{name}.yaml"), yaml)
+    return {"width": w, "height": h, "resolution": resolution, "origin": [float(origin_xy[0]), float(origin_xy[1])]}
+
+
+def read_map(yaml_path):
+    """(prob, origin_xy, resolution) of a map written by :func:`write_map`."""
+    meta = {}
+    with open(yaml_path) as f:
+        for line in f:
+            if ":" in line and not line.startswith("#"):
+                k, v = line.split(":", 1)
+                meta[k.strip()] = v.strip()
+    prob = np.load(os.path.join(os.path.dirname(yaml_path), meta["npy"]))
+    origin = [float(v) for v in meta["origin"].strip("[]").split(",")[:2]]
+    return prob, origin, float(meta["resolution"])
+
+
+# ---- trajectories ------------------------------------------------------------------------------------
+def write_trajectory(out_dir, stamps_str, poses, name: str = "trajectory") -> None:
+    """``name``.txt (``t x y theta``, t exactly as printed in the log) and ``name``.tum
+    (``t x y z qx qy qz qw``, for evo)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    with atomic_open(os.path.join(out_dir, f"{name}.txt")) as f:
+        for t, p in zip(stamps_str, poses):
+            f.write(f"{t} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
+    with atomic_open(os.path.join(out_dir, f"{name}.tum")) as f:
+        for t, p in zip(stamps_str, poses):
+            f.write(f"{t} {p[0]:.6f} {p[1]:.6f} 0.000000 0.000000 0.000000 "
+                    f"{np.sin(p[2] / 2):.9f} {np.cos(p[2] / 2):.9f}\n")
+
+
+def read_trajectory(path):
+    """(stamp strings, (N, 3) poses) of a ``t x y theta`` file; raises InputError naming file:line."""
+    from rbpf.errors import InputError
+
+    stamps, poses = [], []
+    try:
+        f = open(path)
+    except OSError as e:
+        raise InputError(f"{path}: cannot open: {e.strerror}") from None
+    with f:
+        for n, line in enumerate(f, 1):
+            tok = line.split()
+            if not tok or tok[0].startswith("#"):
+                continue
+            if len(tok) < 4:
+                raise InputError(f"{path}:{n}: expected 't x y theta', found {len(tok)} fields")
+            try:
+                p = [float(tok[1]), float(tok[2]), float(tok[3])]
+                float(tok[0])
+            except ValueError:
+                raise InputError(f"{path}:{n}: a field is not a number") from None
+            stamps.append(tok[0])
+            poses.append(p)
+    if not poses:
+        raise InputError(f"{path}: no poses")
+    return stamps, np.array(poses)

@@ -1,0 +1,47 @@
+"""The tiled grid layout shared by the mapper (writer) and the scan matcher (reader).
+
+A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a float32 array of
+shape ``(M, T, T, NCH)``; a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
+entry -1 means "never observed". Table entry ``[ty, tx]`` holds the cells with global indices
+``i in [(tx + tox) * T, (tx + tox + 1) * T)`` and ``j`` likewise with ``ty + toy``; cell ``(i, j)`` covers
+``[i * res, (i + 1) * res) x [j * res, (j + 1) * res)`` in world metres, so the grid grows in every direction
+by moving the table's origin ``(tox, toy)`` (in tiles).
+
+Channels of a cell: ``LO`` log-odds of occupancy, ``HITS`` and ``VISITS`` the counting model's counters,
+``SX``/``SY`` the sum of the hit points' offsets from the cell's lower-left corner (metres), so the mean hit
+point is ``(i * res + SX / HITS, j * res + SY / HITS)``.
+"""
+
+import numpy as np
+from numba import njit
+
+LO, HITS, VISITS, SX, SY = 0, 1, 2, 3, 4
+NCH = 5
+
+
+@njit(cache=True, inline="always")
+def tile_of(table, tox, toy, shift, i, j):
+    """Tile id holding global cell (i, j) in this table, or -1."""
+    tx = (i >> shift) - tox
+    ty = (j >> shift) - toy
+    if tx < 0 or ty < 0 or ty >= table.shape[0] or tx >= table.shape[1]:
+        return -1
+    return table[ty, tx]
+
+
+@njit(cache=True, inline="always")
+def occupancy(pool, table, tox, toy, shift, i, j):
+    """Counting-model occupancy hits / visits of cell (i, j); -1 for a cell never observed."""
+    t = tile_of(table, tox, toy, shift, i, j)
+    if t < 0:
+        return -1.0
+    m = (1 << shift) - 1
+    v = pool[t, j & m, i & m, VISITS]
+    if v <= 0.0:
+        return -1.0
+    return pool[t, j & m, i & m, HITS] / v
+
+
+def empty_pool(n_tiles: int, shift: int) -> np.ndarray:
+    t = 1 << shift
+    return np.zeros((n_tiles, t, t, NCH), dtype=np.float32)
