@@ -103,3 +103,149 @@ class MapJob:
                    "tiles": grids.tiles_in_use, "map_bytes": grids.nbytes_in_use()}
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
+
+
+class Gate:
+    """GMapping's update gating: integrate a scan when the odometry has travelled linearUpdate metres or
+    turned angularUpdate radians since the last update, or temporalUpdate seconds passed (when > 0)."""
+
+    def __init__(self, cfg: Config):
+        self.lin, self.ang, self.per = cfg.linearUpdate, cfg.angularUpdate, cfg.temporalUpdate
+        self.prev = None
+        self.dist = 0.0
+        self.turn = 0.0
+        self.t_last = None
+
+    def __call__(self, scan) -> bool:
+        from rbpf.logs.carmen import wrap
+
+        if self.prev is None:
+            self.prev = scan.odom
+            self.t_last = scan.stamp
+            return True
+        d = scan.odom - self.prev
+        self.dist += float(np.hypot(d[0], d[1]))
+        self.turn += abs(wrap(float(d[2])))
+        self.prev = scan.odom
+        if (self.dist >= self.lin or self.turn >= self.ang
+                or (self.per > 0 and scan.stamp - self.t_last > self.per)):
+            self.dist = self.turn = 0.0
+            self.t_last = scan.stamp
+            return True
+        return False
+
+
+def compose_trajectory(update_scans, update_poses, odom):
+    """A pose for every scan: the pose at the last update composed with the odometry increment since."""
+    from rbpf.logs.carmen import wrap
+
+    n = odom.shape[0]
+    out = np.empty((n, 3))
+    u = np.searchsorted(update_scans, np.arange(n), side="right") - 1
+    u = np.maximum(u, 0)
+    base = update_poses[u]
+    ob = odom[update_scans[u]]
+    c, s = np.cos(ob[:, 2]), np.sin(ob[:, 2])
+    dx, dy = odom[:, 0] - ob[:, 0], odom[:, 1] - ob[:, 1]
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    dt = odom[:, 2] - ob[:, 2]
+    cb, sb = np.cos(base[:, 2]), np.sin(base[:, 2])
+    out[:, 0] = base[:, 0] + cb * lx - sb * ly
+    out[:, 1] = base[:, 1] + sb * lx + cb * ly
+    out[:, 2] = [wrap(v) for v in base[:, 2] + dt]
+    return out
+
+
+class RunJob:
+    """``rbpf run``: the particle filter over a log; writes the corrected trajectory and map."""
+
+    def __init__(self, log, out_dir, cfg: Config, skip_bad_lines=False, progress: bool | None = None,
+                 visualizer=None):
+        self.log = resolve_log(log)
+        self.out_dir = out_dir
+        self.cfg = cfg
+        self.skip_bad_lines = skip_bad_lines
+        self.progress = progress
+        self.viz = visualizer
+
+    def run(self) -> dict:
+        from rbpf.outputs import ensure_dir
+
+        ensure_dir(self.out_dir)
+        t0 = time.perf_counter()
+        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines)
+        state = self._filter()
+        t1 = time.perf_counter()
+        metrics = self._write(state)
+        metrics["wall_s"] = time.perf_counter() - t0
+        metrics["stages_s"]["outputs"] = time.perf_counter() - t1
+        from rbpf.outputs import write_json
+
+        write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
+        return metrics
+
+    def _filter(self) -> dict:
+        from rbpf.filter import ParticleFilter
+        from rbpf.progress import Progress
+
+        cfg = self.cfg
+        rng = np.random.default_rng(cfg.seed)
+        model = sensor_model(cfg)
+        pf = ParticleFilter(cfg, model, rng)
+        gate = Gate(cfg)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines)
+        bar = Progress("run", self.progress)
+        stamps, odom, neffs, scores = [], [], [], []
+        t_read = 0.0
+        t = time.perf_counter()
+        for k, scan in enumerate(reader):
+            t_read += time.perf_counter() - t
+            stamps.append(scan.stamp_str)
+            odom.append(scan.odom)
+            if gate(scan):
+                info = pf.update(scan, k)
+                neffs.append(info["neff"])
+                scores.append(float(np.mean(info["score"])))
+                if self.viz is not None:
+                    self.viz.update(pf, scan, k, info)
+                bar.update(k + 1, updates=pf.updates, neff=info["neff"])
+            t = time.perf_counter()
+        bar.close()
+        pf.times["read"] = t_read
+        return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
+                "scores": np.array(scores), "stats": reader.stats}
+
+    def _write(self, st) -> dict:
+        from rbpf.grid import GridSet
+        from rbpf.mapper import integrate_scan
+        from rbpf.maps import dense_map, map_quality
+        from rbpf.outputs import write_map, write_text, write_trajectory
+
+        pf, cfg = st["pf"], self.cfg
+        best = pf.best()
+        upd_scans, upd_poses = pf.tree.path(pf.nodes[best])
+        traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
+        write_trajectory(self.out_dir, st["stamps"], traj)
+        # the final map: the best path re-integrated once with the known-pose mapper
+        t0 = time.perf_counter()
+        grids = GridSet(1, cfg.delta, cfg.tileShift)
+        model = sensor_model(cfg)
+        pose_of = dict(zip(upd_scans.tolist(), upd_poses))
+        which = np.zeros(1, dtype=np.int64)
+        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines)):
+            p = pose_of.get(k)
+            if p is not None:
+                integrate_scan(grids, which, p[None], scan.laser_pose, scan.ranges, scan.angles, model)
+        prob, origin = dense_map(grids, 0, cfg.mapModel)
+        info = write_map(self.out_dir, prob, origin, cfg.delta)
+        pf.times["final_map"] = time.perf_counter() - t0
+        write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
+        ne = st["neff"]
+        return {
+            "log": self.log, "scans": len(st["stamps"]), "updates": pf.updates, "resamplings": pf.resamplings,
+            "particles": pf.n, "best_particle": best,
+            "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},
+            "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
+            "read": st["stats"].as_dict(), "map": info, "map_quality": map_quality(prob),
+            "tiles_peak": pf.grids.capacity, "stages_s": dict(pf.times),
+        }

@@ -1,0 +1,213 @@
+"""The Rao-Blackwellized particle filter: the particle set as arrays, one update per gated scan.
+
+One update (Grisetti, Stachniss, Burgard 2007):
+1. motion: each particle's pose moved by the odometry increment since the last update, sampled from the
+   motion model (:mod:`rbpf.motion`);
+2. match: from that sample, the hill climb finds the mode of the scan score on the particle's own map;
+3. improved proposal: when the mode's score exceeds ``minimumScore``, the poses on a small grid around the
+   mode (``llsamplerange/llsamplestep``, ``lasamplerange/lasamplestep``) are weighted by likelihood x motion
+   prior; the Gaussian fitted to them is sampled for the new pose, and the log weight grows by the log of
+   their mean (the proposal's normaliser). A failed match keeps the motion sample, weighted by its
+   likelihood;
+4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles);
+5. resampling: Neff of the weights exp((w - max w) / (ogain N)), as GMapping smooths them; systematic
+   resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights.
+The best particle is the one with the highest accumulated log weight.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+
+import numpy as np
+from numba import njit, prange
+
+from rbpf import motion
+from rbpf.grid import GridSet
+from rbpf.mapper import SensorModel, integrate_scan
+from rbpf.paths import PathTree
+from rbpf.resample import neff, normalized, systematic
+from scanmatch.optimize import hill_climb
+from scanmatch.score import score_pose, used_beams
+
+NULL_LIKELIHOOD = -0.5
+
+
+@njit(cache=True, parallel=True)
+def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma,
+           lstep, astep, iterations):
+    n = moved.shape[0]
+    mode = np.empty_like(moved)
+    score = np.empty(n)
+    evals = np.empty(n, dtype=np.int64)
+    for k in prange(n):
+        x, y, t, s, e = hill_climb(pool, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
+                                   mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD,
+                                   lstep, astep, iterations)
+        mode[k, 0] = x
+        mode[k, 1] = y
+        mode[k, 2] = motion.wrap(t)
+        score[k] = s
+        evals[k] = e
+    return mode, score, evals
+
+
+@njit(cache=True, parallel=True)
+def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, offsets, gauss, rot1,
+             trans, rot2, srr, srt, str_, stt, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
+    n = prev.shape[0]
+    nk = offsets.shape[0]
+    new = np.empty_like(prev)
+    dlogw = np.empty(n)
+    ok = np.zeros(n, dtype=np.bool_)
+    for k in prange(n):
+        table = tables[k]
+        if score[k] > min_score:
+            a = np.empty(nk)
+            for j in range(nk):
+                qx = mode[k, 0] + offsets[j, 0]
+                qy = mode[k, 1] + offsets[j, 1]
+                qt = mode[k, 2] + offsets[j, 2]
+                ll = score_pose(pool, table, tox, toy, shift, res, qx, qy, qt, mount, bx, by, fx, fy, kernel,
+                                occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
+                lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, rot1, trans, rot2,
+                                        srr, srt, str_, stt)
+                a[j] = ll + lp
+            amax = a.max()
+            w = np.exp(a - amax)
+            sw = w.sum()
+            mu = np.zeros(3)
+            for j in range(nk):
+                for d in range(3):
+                    mu[d] += w[j] * offsets[j, d]
+            mu /= sw
+            c = np.zeros((3, 3))
+            for j in range(nk):
+                for d in range(3):
+                    for e in range(3):
+                        c[d, e] += w[j] * (offsets[j, d] - mu[d]) * (offsets[j, e] - mu[e])
+            c /= sw
+            for d in range(3):
+                c[d, d] += 1e-12
+            # Cholesky of the 3 x 3 covariance
+            l00 = math.sqrt(max(c[0, 0], 1e-18))
+            l10 = c[1, 0] / l00
+            l20 = c[2, 0] / l00
+            l11 = math.sqrt(max(c[1, 1] - l10 * l10, 1e-18))
+            l21 = (c[2, 1] - l20 * l10) / l11
+            l22 = math.sqrt(max(c[2, 2] - l20 * l20 - l21 * l21, 1e-18))
+            z0, z1, z2 = gauss[k, 0], gauss[k, 1], gauss[k, 2]
+            new[k, 0] = mode[k, 0] + mu[0] + l00 * z0
+            new[k, 1] = mode[k, 1] + mu[1] + l10 * z0 + l11 * z1
+            new[k, 2] = motion.wrap(mode[k, 2] + mu[2] + l20 * z0 + l21 * z1 + l22 * z2)
+            dlogw[k] = amax + math.log(sw / nk)
+            ok[k] = True
+        else:
+            new[k, 0] = moved[k, 0]
+            new[k, 1] = moved[k, 1]
+            new[k, 2] = moved[k, 2]
+            dlogw[k] = score_pose(pool, table, tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2], mount,
+                                  bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
+    return new, dlogw, ok
+
+
+def proposal_offsets(cfg) -> np.ndarray:
+    """The grid of (dx, dy, dtheta) offsets around the mode where the proposal is evaluated."""
+    def axis(rng_, step):
+        n = int(math.floor(rng_ / step + 1e-9))
+        return np.arange(-n, n + 1) * step
+    lx = axis(cfg.llsamplerange, cfg.llsamplestep)
+    la = axis(cfg.lasamplerange, cfg.lasamplestep)
+    g = np.stack(np.meshgrid(lx, lx, la, indexing="ij"), axis=-1).reshape(-1, 3)
+    return np.ascontiguousarray(g)
+
+
+class ParticleFilter:
+    """N particles: poses, log weights, accumulated log weights, path nodes, copy-on-write maps."""
+
+    def __init__(self, cfg, model: SensorModel, rng: np.random.Generator):
+        self.cfg = cfg
+        self.model = model
+        self.rng = rng
+        n = cfg.particles
+        self.grids = GridSet(n, cfg.delta, cfg.tileShift)
+        self.poses = np.zeros((n, 3))
+        self.logw = np.zeros(n)
+        self.acc = np.zeros(n)
+        self.tree = PathTree()
+        self.nodes = np.full(n, -1, dtype=np.int64)
+        self.offsets = proposal_offsets(cfg)
+        self.last_odom = None
+        self.updates = 0
+        self.resamplings = 0
+        self.times = defaultdict(float)
+        self.last = {}
+        self._all = np.arange(n, dtype=np.int64)
+
+    @property
+    def n(self) -> int:
+        return self.poses.shape[0]
+
+    def best(self) -> int:
+        return int(np.argmax(self.acc))
+
+    def update(self, scan, scan_index: int) -> dict:
+        cfg, tm = self.cfg, self.times
+        mount = np.ascontiguousarray(scan.laser_pose, dtype=np.float64)
+        if self.last_odom is None:
+            self.poses[:] = scan.odom
+            info = {"score": np.zeros(self.n), "matched": np.zeros(self.n, dtype=bool)}
+        else:
+            t0 = time.perf_counter()
+            rot1, trans, rot2 = motion.increment(self.last_odom, scan.odom)
+            noise = self.rng.standard_normal((self.n, 3))
+            gauss = self.rng.standard_normal((self.n, 3))
+            moved = motion.sample(self.poses, rot1, trans, rot2, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt)
+            t1 = time.perf_counter()
+            tm["motion"] += t1 - t0
+            bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
+                                        cfg.lskip, cfg.delta)
+            g = self.grids
+            mode, score, _ = _match(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved, mount,
+                                    bx, by, fx, fy, cfg.kernelSize, cfg.fullnessThreshold, cfg.sigma, cfg.lsigma,
+                                    cfg.lstep, cfg.astep, cfg.iterations)
+            t2 = time.perf_counter()
+            tm["matching"] += t2 - t1
+            new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,
+                                      mode, score, cfg.minimumScore, self.offsets, gauss, rot1, trans, rot2,
+                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mount, bx, by, fx, fy, cfg.kernelSize,
+                                      cfg.fullnessThreshold, cfg.sigma, cfg.lsigma)
+            t3 = time.perf_counter()
+            tm["proposal"] += t3 - t2
+            self.poses = new
+            self.logw += dlogw
+            self.acc += dlogw
+            tm["weights"] += time.perf_counter() - t3
+            info = {"score": score, "matched": ok}
+        t4 = time.perf_counter()
+        integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model)
+        t5 = time.perf_counter()
+        tm["mapping"] += t5 - t4
+        self.nodes = self.tree.extend(self.nodes, self.poses, scan_index)
+        w = normalized(self.logw, 1.0 / (cfg.ogain * self.n))
+        ne = neff(w)
+        resampled = False
+        if self.last_odom is not None and ne < cfg.resampleThreshold * self.n:
+            idx = systematic(w, self.rng)
+            self.grids.fork(idx)
+            self.poses = self.poses[idx]
+            self.nodes = self.nodes[idx]
+            self.acc = self.acc[idx]
+            self.logw = np.zeros(self.n)
+            self.resamplings += 1
+            resampled = True
+        if self.tree.size > 64 * self.n:
+            self.nodes = self.tree.prune(self.nodes)
+        tm["resampling"] += time.perf_counter() - t5
+        self.last_odom = np.array(scan.odom, dtype=np.float64)
+        self.updates += 1
+        info.update(neff=ne, resampled=resampled, weights=w)
+        self.last = info
+        return info

@@ -1,0 +1,113 @@
+"""Scan log-likelihood and score at a pose, evaluated lazily at the beam end points.
+
+For each used beam, the end point e is compared with the occupied cells in the (2 kernelSize + 1)^2 window
+around its cell: a cell counts when its counting-model occupancy exceeds ``occ_thr`` and the cell one
+diagonal step back along the beam (toward the laser) is not occupied (so a wall is matched from the side the
+beam saw). d is the distance from e to the nearest such cell's mean hit point. Per beam:
+
+    score      += exp(-d^2 / sigma)                       (nothing when no cell is found)
+    likelihood += -d^2 / lsigma, or null_lik / lsigma      when no cell is found
+
+This is the likelihood field (Probabilistic Robotics 6.4) truncated at kernelSize cells and evaluated only
+where it is needed, so no field is ever built per update; :func:`scanmatch.field.likelihood_field` builds
+the same field densely for a window, and the tests check the two agree.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from scanmatch.tiles import HITS, SX, SY, VISITS
+
+
+@njit(cache=True, inline="always")
+def _cell(pool, table, tox, toy, shift, i, j):
+    tx = (i >> shift) - tox
+    ty = (j >> shift) - toy
+    if tx < 0 or ty < 0 or ty >= table.shape[0] or tx >= table.shape[1]:
+        return -1
+    return table[ty, tx]
+
+
+@njit(cache=True)
+def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
+               lsigma, null_lik):
+    """(score, log-likelihood, beams matched) of the scan at robot pose (x, y, th).
+
+    bx, by: used beams' end points in the laser frame; fx, fy: the points one cell diagonal back along each
+    beam (laser frame); mount: the laser pose in the robot frame.
+    """
+    c = math.cos(th)
+    s = math.sin(th)
+    lx = x + c * mount[0] - s * mount[1]
+    ly = y + s * mount[0] + c * mount[1]
+    lt = th + mount[2]
+    cl = math.cos(lt)
+    sl = math.sin(lt)
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    sc = 0.0
+    ll = 0.0
+    nf = 0
+    nohit = null_lik / lsigma
+    for b in range(bx.shape[0]):
+        ex = lx + cl * bx[b] - sl * by[b]
+        ey = ly + sl * bx[b] + cl * by[b]
+        px = lx + cl * fx[b] - sl * fy[b]
+        py = ly + sl * fx[b] + cl * fy[b]
+        ie = int(math.floor(ex * inv))
+        je = int(math.floor(ey * inv))
+        di = int(math.floor(px * inv)) - ie
+        dj = int(math.floor(py * inv)) - je
+        best = math.inf
+        for xx in range(-kernel, kernel + 1):
+            for yy in range(-kernel, kernel + 1):
+                i = ie + xx
+                j = je + yy
+                t = _cell(pool, table, tox, toy, shift, i, j)
+                if t < 0:
+                    continue
+                v = pool[t, j & m, i & m, VISITS]
+                if v <= 0.0:
+                    continue
+                h = pool[t, j & m, i & m, HITS]
+                if h / v <= occ_thr:
+                    continue
+                i2 = i + di
+                j2 = j + dj
+                t2 = _cell(pool, table, tox, toy, shift, i2, j2)
+                if t2 >= 0:
+                    v2 = pool[t2, j2 & m, i2 & m, VISITS]
+                    if v2 > 0.0 and pool[t2, j2 & m, i2 & m, HITS] / v2 >= occ_thr:
+                        continue
+                mx = i * res + pool[t, j & m, i & m, SX] / h
+                my = j * res + pool[t, j & m, i & m, SY] / h
+                d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+                if d2 < best:
+                    best = d2
+        if best < math.inf:
+            sc += math.exp(-best / sigma)
+            ll += -best / lsigma
+            nf += 1
+        else:
+            ll += nohit
+    return sc, ll, nf
+
+
+def used_beams(ranges, angles, max_range, max_urange, lskip, res):
+    """End points (bx, by) and free-check points (fx, fy) in the laser frame of the beams used for matching:
+    finite readings in (0, maxRange) and not beyond maxUrange, one in lskip + 1."""
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
+    ok = np.isfinite(r) & (r > 0.0) & (r < max_range) & (r <= max_urange)
+    if lskip > 0:
+        keep = np.zeros(r.shape[0], dtype=bool)
+        keep[lskip::lskip + 1] = True
+        ok &= keep
+    r = r[ok]
+    a = a[ok]
+    ca, sa = np.cos(a), np.sin(a)
+    back = np.maximum(r - math.sqrt(2.0) * res, 0.0)
+    return (np.ascontiguousarray(r * ca), np.ascontiguousarray(r * sa),
+            np.ascontiguousarray(back * ca), np.ascontiguousarray(back * sa))
