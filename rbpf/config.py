@@ -30,12 +30,12 @@ class Config:
     maxRange: float | None = None       # readings at or above: no return (from the log when not set)
     maxUrange: float | None = None      # rays are cut here (from the log when not set)
     # scan matcher (GMapping names)
-    sigma: float = 0.05                 # score: exp(-d^2 / sigma)
+    sigma: float = 0.1                  # hill-climb score exp(-d^2 / (2 sigma^2)), a std. dev. (m); see scanmatch.score
     kernelSize: int = 1                 # cells searched around each beam end point
     lstep: float = 0.05                 # initial linear step of the hill climb (m)
     astep: float = 0.05                 # initial angular step (rad)
     iterations: int = 5                 # step halvings
-    lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam
+    lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * particles))
     lskip: int = 0                      # use one beam in lskip + 1 for matching
     fullnessThreshold: float = 0.1      # a cell with hits / visits above this is occupied for matching

@@ -132,7 +132,7 @@ class ParticleFilter:
         self.model = model
         self.rng = rng
         n = cfg.particles
-        self.grids = GridSet(n, cfg.delta, cfg.tileShift)
+        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
         self.poses = np.zeros((n, 3))
         self.logw = np.zeros(n)
         self.acc = np.zeros(n)

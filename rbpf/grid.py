@@ -46,7 +46,7 @@ def _release(tables, ref, free_stack, free_top):
 
 @njit(cache=True)
 def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y,
-                   inv_tile, seen, epoch):
+                   inv_tile, seen, epoch, prior):
     """Give each map ``which[k]`` private tiles along its rays (laser at (lx[k], ly[k]), beam ends
     ends_x/ends_y[k, b], NaN = no ray). Returns 0, or 1 when the pool ran out of free tiles (call again
     after growing it: the work done so far stays done)."""
@@ -85,6 +85,7 @@ def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tsh
                         for bb in range(tsize):
                             for ch in range(pool.shape[3]):
                                 pool[new, a, bb, ch] = 0.0
+                            pool[new, a, bb, LO] = prior
                 else:
                     pool[new] = pool[t]
                     ref[t] -= 1
@@ -99,9 +100,12 @@ class GridSet:
 
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
+    prior        log-odds of a cell never observed (l_0)
     """
 
-    def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256):
+    def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256,
+                 prior: float = 0.0):
+        self.prior = float(prior)
         if resolution <= 0 or not math.isfinite(resolution):
             raise ValueError(f"resolution must be a positive number of metres, got {resolution!r}")
         self.resolution = float(resolution)
@@ -210,7 +214,7 @@ class GridSet:
         while True:
             status, self._epoch = _make_writable(
                 self.pool, self.ref, self.free_stack, self.free_top, self.tables, which, self.tox, self.toy,
-                self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch)
+                self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch, self.prior)
             if status == 0:
                 return
             self._grow_pool(ends_x.shape[0] * 16)

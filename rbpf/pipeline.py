@@ -74,7 +74,7 @@ class MapJob:
 
         traj = self._trajectory()
         model = sensor_model(self.cfg)
-        grids = GridSet(1, self.cfg.delta, self.cfg.tileShift)
+        grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
         reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines)
         bar = Progress("map", self.progress)
         which = np.zeros(1, dtype=np.int64)
@@ -228,7 +228,7 @@ class RunJob:
         write_trajectory(self.out_dir, st["stamps"], traj)
         # the final map: the best path re-integrated once with the known-pose mapper
         t0 = time.perf_counter()
-        grids = GridSet(1, cfg.delta, cfg.tileShift)
+        grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
         model = sensor_model(cfg)
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)

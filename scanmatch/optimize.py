@@ -1,30 +1,33 @@
-"""Finding the mode of the scan score: GMapping's step-halving hill climb."""
+"""Finding the mode of the scan score: GMapping's step-halving hill climb, annealed coarse to fine."""
 
 from numba import njit
 
 from scanmatch.score import score_pose
 
+ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
+
 
 @njit(cache=True)
 def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
                lsigma, null_lik, lstep, astep, iterations):
-    """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th); the steps halve when
-    no move improves, ``iterations`` times. Returns (x, y, th, score, evaluations)."""
-    cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr,
-                     sigma, lsigma, null_lik)[0]
-    best = -1.0
+    """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
+    raises the score, else halve the steps, ``iterations`` times.
+
+    While the steps are large the score is smoothed: its sigma is max(sigma, ANNEAL * step), so the first
+    rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. Returns
+    (x, y, th, score at sigma, evaluations).
+    """
     ld = lstep
     ad = astep
-    refinement = 0
+    s_eff = max(sigma, ANNEAL * ld)
+    cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr,
+                     s_eff, lsigma, null_lik)[0]
     evals = 1
+    refinement = 0
     cx, cy, ct = x, y, th
     while True:
-        if best >= cur:
-            refinement += 1
-            ld *= 0.5
-            ad *= 0.5
-        best = cur
-        bx_, by_, bt_ = cx, cy, ct
+        improved = False
+        nx, ny, nt = cx, cy, ct
         for move in range(6):
             px, py, pt = cx, cy, ct
             if move == 0:
@@ -40,12 +43,28 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
             else:
                 pt -= ad
             s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, bx, by, fx, fy, kernel,
-                           occ_thr, sigma, lsigma, null_lik)[0]
+                           occ_thr, s_eff, lsigma, null_lik)[0]
             evals += 1
             if s > cur:
                 cur = s
-                bx_, by_, bt_ = px, py, pt
-        cx, cy, ct = bx_, by_, bt_
-        if not (cur > best or refinement < iterations):
+                nx, ny, nt = px, py, pt
+                improved = True
+        if improved:
+            cx, cy, ct = nx, ny, nt
+            continue
+        if refinement >= iterations:
             break
-    return cx, cy, ct, best, evals
+        refinement += 1
+        ld *= 0.5
+        ad *= 0.5
+        s_new = max(sigma, ANNEAL * ld)
+        if s_new != s_eff:
+            s_eff = s_new
+            cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel,
+                             occ_thr, s_eff, lsigma, null_lik)[0]
+            evals += 1
+    if s_eff != sigma:
+        cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel, occ_thr,
+                         sigma, lsigma, null_lik)[0]
+        evals += 1
+    return cx, cy, ct, cur, evals

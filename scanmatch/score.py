@@ -5,8 +5,14 @@ around its cell: a cell counts when its counting-model occupancy exceeds ``occ_t
 diagonal step back along the beam (toward the laser) is not occupied (so a wall is matched from the side the
 beam saw). d is the distance from e to the nearest such cell's mean hit point. Per beam:
 
-    score      += exp(-d^2 / sigma)                       (nothing when no cell is found)
+    score      += exp(-d^2 / (2 sigma^2))                 (nothing when no cell is found)
     likelihood += -d^2 / lsigma, or null_lik / lsigma      when no cell is found
+
+The likelihood (which weights the particles and shapes the proposal) is GMapping's, parameters and all. The
+score (which the hill climb maximises) reads ``sigma`` as a standard deviation in metres: GMapping divides
+d^2 by sigma itself, so with its default 0.05 a beam 2 cm off still scores 0.992 and the mode is found only
+to within a few centimetres; as a standard deviation the same default gives a peak at the true pose (the
+matcher tests recover a known offset to < 2 cm, which the GMapping form does not).
 
 This is the likelihood field (Probabilistic Robotics 6.4) truncated at kernelSize cells and evaluated only
 where it is needed, so no field is ever built per update; :func:`scanmatch.field.likelihood_field` builds
@@ -51,6 +57,8 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
     ll = 0.0
     nf = 0
     nohit = null_lik / lsigma
+    ks = 0.5 / (sigma * sigma)
+    kl = 1.0 / lsigma
     for b in range(bx.shape[0]):
         ex = lx + cl * bx[b] - sl * by[b]
         ey = ly + sl * bx[b] + cl * by[b]
@@ -87,8 +95,8 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                 if d2 < best:
                     best = d2
         if best < math.inf:
-            sc += math.exp(-best / sigma)
-            ll += -best / lsigma
+            sc += math.exp(-best * ks)
+            ll += -best * kl
             nf += 1
         else:
             ll += nohit

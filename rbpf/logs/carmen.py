@@ -9,8 +9,10 @@ Conventions (see datasets/README.md):
 - The laser's mounting pose in the robot frame is the relative pose between the laser pose and the robot
   (odometry) pose printed in the line. When the two are equal, ``PARAM robot_frontlaser_offset``
   (``robot_rearlaser_offset`` for RLASER, facing backwards) gives it.
-- Odometry at a scan: ODOM messages interpolated at the scan's timestamp when two of them bracket it within
-  ``max_odom_gap`` seconds, else the odometry fields of the laser line itself.
+- Odometry at a scan: in a log with ODOM messages, always those, interpolated at the scan's timestamp (held
+  at the first/last message outside their span; gaps longer than ``max_odom_gap`` are bridged and counted).
+  In a log without ODOM messages (mit-csail), the odometry fields of the laser line itself. One source per
+  log: the two disagree by up to 0.76 m in intel.clf, so mixing them would make the trajectory jump.
 - File order is not time order (intel.clf steps back by up to 0.9 s): scans are re-ordered in a bounded
   window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
 """
@@ -257,12 +259,12 @@ class CarmenReader:
             if stamp_str == last_str:
                 st.skipped["duplicate timestamp"] += 1
                 return None
-            odom = self._odom_at(stamp, odom_t, odom_p)
-            if odom is None:
+            if odom_t:
+                odom, how = self._odom_at(stamp, odom_t, odom_p)
+                st.odom_source[how] += 1
+            else:
                 odom = robot
                 st.odom_source["laser line"] += 1
-            else:
-                st.odom_source["ODOM interpolated"] += 1
             last_emitted, last_str = stamp, stamp_str
             # drop odometry that no later scan can need
             cut = bisect.bisect_left(odom_t, stamp - self.reorder_window - self.max_odom_gap)
@@ -337,18 +339,18 @@ class CarmenReader:
         self.stats.skipped[reason] += 1
 
     def _odom_at(self, t, odom_t, odom_p):
+        """(pose, how) of the odometry at time t from the ODOM buffer (never empty here)."""
         i = bisect.bisect_right(odom_t, t)
-        if i == 0 or i >= len(odom_t) + 1:
-            return None
+        if i == 0:
+            return np.array(odom_p[0]), "ODOM held (before the first)"
         t0 = odom_t[i - 1]
         if t0 == t:
-            return np.array(odom_p[i - 1])
+            return np.array(odom_p[i - 1]), "ODOM interpolated"
         if i == len(odom_t):
-            return None
+            return np.array(odom_p[-1]), "ODOM held (after the last)"
         t1 = odom_t[i]
-        if t1 - t0 > self.max_odom_gap:
-            return None
         a = (t - t0) / (t1 - t0)
         p0, p1 = odom_p[i - 1], odom_p[i]
+        how = "ODOM interpolated" if t1 - t0 <= self.max_odom_gap else "ODOM interpolated across a gap"
         return np.array([p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]),
-                         wrap(p0[2] + a * wrap(p1[2] - p0[2]))])
+                         wrap(p0[2] + a * wrap(p1[2] - p0[2]))]), how

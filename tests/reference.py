@@ -1,0 +1,117 @@
+"""Slow, obviously correct twins of the kernels (plain Python loops), for the tests."""
+
+import math
+
+import numpy as np
+
+
+def ray_cells_ref(u0, v0, u1, v1):
+    """Cells whose open square the segment crosses with positive length, ordered along the segment."""
+    cells = []
+    i0, i1 = sorted((math.floor(u0), math.floor(u1)))
+    j0, j1 = sorted((math.floor(v0), math.floor(v1)))
+    du, dv = u1 - u0, v1 - v0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            lo, hi = 0.0, 1.0
+            for p, d, a in ((u0, du, i), (v0, dv, j)):
+                if d == 0.0:
+                    if not (a <= p < a + 1):
+                        lo, hi = 1.0, 0.0
+                    continue
+                ta, tb = (a - p) / d, (a + 1 - p) / d
+                lo, hi = max(lo, min(ta, tb)), min(hi, max(ta, tb))
+            if hi - lo > 1e-12 or (i == math.floor(u0) and j == math.floor(v0)):
+                cells.append((lo, i, j))
+    cells.sort()
+    return [(i, j) for _, i, j in cells]
+
+
+def logodds_update_ref(l_prev, hit, l_occ, l_free, l_0, l_min, l_max):
+    """The seeds' binary Bayes filter in log-odds: l_t = l_{t-1} + inverse_model - l_0, clamped."""
+    inv = l_occ if hit else l_free
+    return min(max(l_prev + inv - l_0, l_min), l_max)
+
+
+def integrate_ref(cells, pose, mount, ranges, angles, res, model):
+    """Integrate one scan into ``cells`` (a dict (i, j) -> [lo, hits, visits, sx, sy]) beam by beam."""
+    x, y, t = pose
+    lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
+    ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
+    lt = t + mount[2]
+    for r, a in zip(ranges, angles):
+        r = float(r)
+        if not (r > 0) or math.isinf(r) or math.isnan(r):
+            continue
+        hit = not (r >= model.max_range or r > model.max_urange)
+        length = r if hit else model.max_urange
+        ex = lx + length * math.cos(lt + a)
+        ey = ly + length * math.sin(lt + a)
+        path = ray_cells_ref(lx / res, ly / res, ex / res, ey / res)
+        free = path[:-1] if hit else path
+        for c in free:
+            v = cells.setdefault(c, [model.l_0, 0.0, 0.0, 0.0, 0.0])
+            v[0] = logodds_update_ref(v[0], False, model.l_occ, model.l_free, model.l_0, model.l_min, model.l_max)
+            v[2] += 1
+        if hit:
+            c = path[-1]
+            v = cells.setdefault(c, [model.l_0, 0.0, 0.0, 0.0, 0.0])
+            v[0] = logodds_update_ref(v[0], True, model.l_occ, model.l_free, model.l_0, model.l_min, model.l_max)
+            v[1] += 1
+            v[2] += 1
+            v[3] += ex - c[0] * res
+            v[4] += ey - c[1] * res
+    return cells
+
+
+def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, null_lik):
+    """The lazily evaluated likelihood field, one beam and one neighbour at a time, from a cell dict."""
+    x, y, t = pose
+    lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
+    ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
+    lt = t + mount[2]
+
+    def occ(i, j):
+        v = cells.get((i, j))
+        if v is None or v[2] <= 0:
+            return -1.0
+        return v[1] / v[2]
+
+    s = l = 0.0
+    nf = 0
+    for b in range(len(bx)):
+        ex = lx + math.cos(lt) * bx[b] - math.sin(lt) * by[b]
+        ey = ly + math.sin(lt) * bx[b] + math.cos(lt) * by[b]
+        px = lx + math.cos(lt) * fx[b] - math.sin(lt) * fy[b]
+        py = ly + math.sin(lt) * fx[b] + math.cos(lt) * fy[b]
+        ie, je = math.floor(ex / res), math.floor(ey / res)
+        di, dj = math.floor(px / res) - ie, math.floor(py / res) - je
+        best = None
+        for xx in range(-kernel, kernel + 1):
+            for yy in range(-kernel, kernel + 1):
+                i, j = ie + xx, je + yy
+                if occ(i, j) > occ_thr and occ(i + di, j + dj) < occ_thr:
+                    v = cells[(i, j)]
+                    mx, my = i * res + v[3] / v[1], j * res + v[4] / v[1]
+                    d2 = (ex - mx) ** 2 + (ey - my) ** 2
+                    best = d2 if best is None else min(best, d2)
+        if best is not None:
+            s += math.exp(-best / (2 * sigma ** 2))
+            l += -best / lsigma
+            nf += 1
+        else:
+            l += null_lik / lsigma
+    return s, l, nf
+
+
+def nearest_occupied_ref(occupied, kernel):
+    """Distance (cells) from each cell centre to the nearest occupied cell centre within kernel cells."""
+    h, w = occupied.shape
+    out = np.full((h, w), np.inf)
+    for r in range(h):
+        for c in range(w):
+            for rr in range(max(0, r - kernel), min(h, r + kernel + 1)):
+                for cc in range(max(0, c - kernel), min(w, c + kernel + 1)):
+                    if occupied[rr, cc]:
+                        out[r, c] = min(out[r, c], math.hypot(rr - r, cc - c))
+    return out

@@ -1,0 +1,134 @@
+import gzip
+import math
+
+import numpy as np
+import pytest
+
+from rbpf.errors import InputError, LogFormatError
+from rbpf.logs import open_log, range_limits
+
+
+def _flaser(n, ranges, laser, odom, t):
+    r = " ".join(f"{v:.2f}" for v in ranges)
+    return (f"FLASER {n} {r} {laser[0]} {laser[1]} {laser[2]} {odom[0]} {odom[1]} {odom[2]} "
+            f"{t} host {t}\n")
+
+
+def _write(tmp_path, text, name="log.clf", gz=False):
+    p = tmp_path / name
+    if gz:
+        with gzip.open(p, "wt") as f:
+            f.write(text)
+    else:
+        p.write_text(text)
+    return p
+
+
+def test_flaser_angles_counts_and_stamp_strings(tmp_path):
+    text = ("# comment\n## another\n#PARAM x\nPARAM robot_frontlaser_offset 0.0 nohost 0\n"
+            + _flaser(180, [1.0] * 180, (0, 0, 0), (0, 0, 0), "100.000001") + "   \n"
+            + _flaser(181, [2.0] * 181, (0, 0, 0), (0, 0, 0), "100.200000")
+            + _flaser(361, [3.0] * 361, (0, 0, 0), (0, 0, 0), "100.400000   "))
+    scans = list(open_log(_write(tmp_path, text)))
+    assert [s.n_beams for s in scans] == [180, 181, 361]
+    assert scans[0].stamp_str == "100.000001" and scans[0].stamp == pytest.approx(100.000001)
+    a180, a181, a361 = (s.angles for s in scans)
+    np.testing.assert_allclose(a180[[0, -1]], np.radians([-89.5, 89.5]))
+    np.testing.assert_allclose(np.diff(a180), math.radians(1.0))
+    np.testing.assert_allclose(a181[[0, 90, -1]], np.radians([-90, 0, 90]), atol=1e-12)
+    np.testing.assert_allclose(a361[[0, -1]], np.radians([-90, 90]))
+    assert scans[0].ranges.dtype == np.float32
+
+
+def test_laser_offset_from_line_and_from_param(tmp_path):
+    # robot at (1, 2) heading pi/2; laser 0.1 m behind it -> laser at (1, 1.9)
+    a = _flaser(3, [1, 1, 1], (1.0, 1.9, math.pi / 2), (1.0, 2.0, math.pi / 2), "1.000000")
+    s = list(open_log(_write(tmp_path, a)))[0]
+    np.testing.assert_allclose(s.laser_pose, [-0.1, 0.0, 0.0], atol=1e-9)
+    b = "PARAM robot_frontlaser_offset 0.25 nohost 0\n" + _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "1.000000")
+    s = list(open_log(_write(tmp_path, b, "b.clf")))[0]
+    np.testing.assert_allclose(s.laser_pose, [0.25, 0.0, 0.0])
+
+
+def test_robotlaser_angles_from_line(tmp_path):
+    n = 5
+    r = " ".join(["1.5"] * n)
+    line = (f"ROBOTLASER1 0 -0.5 1.0 0.25 20.0 0.01 0 {n} {r} 2 7 8 0.1 0 0 0 0 0 0 0 1 1 0 "
+            "5.000000 host 5.0\n")
+    s = list(open_log(_write(tmp_path, line)))[0]
+    np.testing.assert_allclose(s.angles, [-0.5, -0.25, 0.0, 0.25, 0.5])
+    assert s.max_range == 20.0
+    np.testing.assert_allclose(s.laser_pose, [0.1, 0.0, 0.0])
+
+
+def test_odometry_interpolated_from_odom_lines(tmp_path):
+    text = ("ODOM 0.0 0.0 0.0 0 0 0 10.000000 h 0\n"
+            + _flaser(3, [1, 1, 1], (9, 9, 0), (9, 9, 0), "10.250000")
+            + "ODOM 1.0 2.0 0.4 0 0 0 11.000000 h 0\n")
+    s = list(open_log(_write(tmp_path, text)))[0]
+    np.testing.assert_allclose(s.odom, [0.25, 0.5, 0.1])
+
+
+def test_odometry_from_laser_line_without_odom(tmp_path):
+    text = _flaser(3, [1, 1, 1], (3.0, 4.0, 0.5), (3.0, 4.0, 0.5), "1.000000")
+    r = open_log(_write(tmp_path, text))
+    s = list(r)[0]
+    np.testing.assert_allclose(s.odom, [3.0, 4.0, 0.5])
+    assert r.stats.odom_source["laser line"] == 1
+
+
+def test_time_order_restored_and_duplicates_dropped(tmp_path):
+    lines = [_flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), t) for t in
+             ("1.000000", "1.500000", "1.200000", "2.000000", "2.000000", "1.900000")]
+    r = open_log(_write(tmp_path, "".join(lines)))
+    got = [s.stamp_str for s in r]
+    assert got == ["1.000000", "1.200000", "1.500000", "1.900000", "2.000000"]
+    assert r.stats.skipped["duplicate timestamp"] == 1
+
+
+def test_gzip_is_read(tmp_path):
+    text = _flaser(3, [1, 2, 3], (0, 0, 0), (0, 0, 0), "1.000000")
+    s = list(open_log(_write(tmp_path, text, "a.clf.gz", gz=True)))
+    assert len(s) == 1 and s[0].ranges.tolist() == [1, 2, 3]
+
+
+def test_unknown_messages_counted(tmp_path):
+    text = "TRUEPOS 1 2 3 4 5 6 7 h 8\nSYNC x\n" + _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "1.0")
+    r = open_log(_write(tmp_path, text))
+    list(r)
+    assert r.stats.unknown == {"TRUEPOS": 1, "SYNC": 1}
+
+
+@pytest.mark.parametrize("bad,what", [
+    ("FLASER 180 1.0 2.0\n", "180 beams need 191 fields"),
+    ("FLASER 3 1.0 x 2.0 0 0 0 0 0 0 1.0 h 1.0\n", "'x' is not a number"),
+    ("FLASER 3 1 1 1 nan 0 0 0 0 0 1.0 h 1.0\n", "pose is not finite"),
+    ("FLASER three 1 1 1\n", "beam count 'three'"),
+    ("ODOM 1 2\n", "ODOM: needs 10 fields"),
+])
+def test_bad_line_error_names_file_and_line(tmp_path, bad, what):
+    good = _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "0.500000")
+    p = _write(tmp_path, good + bad)
+    with pytest.raises(LogFormatError) as e:
+        list(open_log(p))
+    assert str(e.value).startswith(f"{p}:2: ")
+    assert what in str(e.value)
+    r = open_log(p, skip_bad_lines=True)
+    assert len(list(r)) == 1
+    assert sum(r.stats.skipped.values()) == 1
+
+
+def test_empty_and_missing(tmp_path):
+    with pytest.raises(InputError, match="no laser messages"):
+        list(open_log(_write(tmp_path, "")))
+    with pytest.raises(InputError, match="no such file"):
+        list(open_log(tmp_path / "nope.clf"))
+    with pytest.raises(InputError, match="is a directory"):
+        list(open_log(tmp_path))
+
+
+def test_range_limits_detect_no_return_value(tmp_path):
+    lines = [_flaser(4, [1.0, 81.83, 7.3, 2.0], (0, 0, 0), (0, 0, 0), f"{k}.000000") for k in range(1, 30)]
+    mr, mu = range_limits(_write(tmp_path, "".join(lines)))
+    assert mr == pytest.approx(81.83, abs=1e-4)
+    assert mu == 8.0

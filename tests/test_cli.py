@@ -1,0 +1,42 @@
+import subprocess
+import sys
+
+from rbpf.cli import main
+
+
+def test_help_lists_commands():
+    out = subprocess.run([sys.executable, "-m", "rbpf", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for c in ("run", "map", "eval", "simulate"):
+        assert c in out.stdout
+
+
+def test_help_does_not_import_numba():
+    code = "import sys; from rbpf.cli import build_parser; build_parser(); print('numba' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_bad_line_is_one_line_exit_2(tmp_path, capsys):
+    p = tmp_path / "bad.clf"
+    p.write_text("FLASER 3 1 1\n")
+    assert main(["map", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{p}:1:" in err[0] and "Traceback" not in err[0]
+
+
+def test_unknown_config_key(tmp_path, capsys):
+    c = tmp_path / "c.toml"
+    c.write_text("lstepp = 0.1\n")
+    assert main(["run", "--out", str(tmp_path / "o"), "--config", str(c)]) == 2
+    assert "unknown key 'lstepp'; did you mean 'lstep'?" in capsys.readouterr().err
+
+
+def test_bad_option_value(tmp_path, capsys):
+    assert main(["map", "--out", str(tmp_path / "o"), "--delta", "abc"]) == 2
+    assert "delta" in capsys.readouterr().err
+
+
+def test_missing_log(tmp_path, capsys):
+    assert main(["map", str(tmp_path / "none.clf"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such file" in capsys.readouterr().err

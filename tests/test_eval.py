@@ -1,0 +1,41 @@
+import math
+
+import numpy as np
+import pytest
+
+from rbpf.cli import main
+from rbpf.evaluate import evaluate
+
+
+def test_hand_computed_example():
+    # trajectory: a square-ish path; the relations disagree in known ways
+    stamps = ["1.000000", "2.000000", "3.000000"]
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, math.pi / 2], [1.0, 1.0, math.pi / 2]])
+    rel = [
+        ("1.000000", "2.000000", 1.0, 0.0, math.pi / 2),        # exact: error 0
+        ("2.000000", "3.000000", 1.1, 0.0, 0.0),                # true: 1.1 forward; est 1.0 -> 0.1 m
+        ("1.000000", "3.000000", 1.0, 1.0, math.pi / 2 - math.radians(2)),   # 2 deg off
+        ("1.000000", "9.000000", 0.0, 0.0, 0.0),                # not in the trajectory
+    ]
+    r = evaluate(stamps, poses, rel)
+    assert r["matched"] == 3 and r["total"] == 4 and r["coverage"] == pytest.approx(0.75)
+    # relation 3: est rel (1,1,pi/2); error = inv(rel*) (+) est -> rotation 2 deg and a translation from it
+    e3 = _err((1.0, 1.0, math.pi / 2 - math.radians(2)), (1.0, 1.0, math.pi / 2))
+    te = np.array([0.0, 0.1, math.hypot(e3[0], e3[1])])
+    assert r["trans_mean"] == pytest.approx(te.mean())
+    assert r["trans_std"] == pytest.approx(te.std())
+    assert r["rot_mean"] == pytest.approx(2.0 / 3)
+    assert r["trans2_mean"] == pytest.approx((te ** 2).mean())
+
+
+def _err(g, e):
+    c, s = math.cos(g[2]), math.sin(g[2])
+    dx, dy = e[0] - g[0], e[1] - g[1]
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def test_eval_cli(tmp_path, capsys):
+    (tmp_path / "t.txt").write_text("1.000000 0 0 0\n2.000000 1 0 0\n")
+    (tmp_path / "r.txt").write_text("1.000000 2.000000 1.0 0 0 0 0 0\n")
+    assert main(["eval", str(tmp_path / "t.txt"), str(tmp_path / "r.txt"), "--json"]) == 0
+    assert '"trans_mean": 0.0' in capsys.readouterr().out

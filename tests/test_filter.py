@@ -1,0 +1,61 @@
+import filecmp
+import json
+
+import numpy as np
+import pytest
+
+from rbpf.cli import main
+from rbpf.evaluate import evaluate, evaluate_files, read_relations
+from rbpf.logs import open_log
+
+
+def _odometry_error(sim_dir):
+    stamps, odom = [], []
+    for s in open_log(sim_dir / "sim.clf"):
+        stamps.append(s.stamp_str)
+        odom.append(s.odom)
+    return evaluate(stamps, np.array(odom), read_relations(sim_dir / "relations.txt"))
+
+
+@pytest.fixture(scope="module")
+def run_drift(sim_drift, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7"]) == 0
+    return out
+
+
+def test_filter_beats_drifting_odometry(sim_drift, run_drift):
+    odo = _odometry_error(sim_drift)
+    est = evaluate_files(run_drift / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["coverage"] == 1.0
+    assert odo["trans_mean"] > 0.5                  # the odometry really drifts
+    assert est["trans_mean"] < 0.1 * odo["trans_mean"], (est, odo)
+    assert est["trans_mean"] < 2 * 0.05                # within two map cells
+    assert est["rot_mean"] < 0.1 * odo["rot_mean"]
+
+
+def test_outputs(sim_drift, run_drift):
+    lines = (run_drift / "trajectory.txt").read_text().splitlines()
+    stamps = [s.stamp_str for s in open_log(sim_drift / "sim.clf")]
+    assert [ln.split()[0] for ln in lines] == stamps            # every scan, in time order, as printed
+    tum = (run_drift / "trajectory.tum").read_text().splitlines()
+    assert len(tum) == len(lines) and len(tum[0].split()) == 8
+    m = json.loads((run_drift / "metrics.json").read_text())
+    assert m["scans"] == len(stamps) and 0 < m["updates"] < m["scans"]
+    assert set(m["stages_s"]) >= {"motion", "matching", "proposal", "mapping", "resampling", "outputs"}
+    cfg = (run_drift / "config.toml").read_text()
+    assert "particles = 20" in cfg and "maxRange = " in cfg
+    for f in ("map.pgm", "map.yaml", "map.png", "map.npy"):
+        assert (run_drift / f).exists()
+
+
+def test_same_seed_same_trajectory(sim_drift, run_drift, tmp_path):
+    out = tmp_path / "again"
+    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7"]) == 0
+    assert filecmp.cmp(out / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
+    other = tmp_path / "other"
+    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(other), "--particles", "20",
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "8"]) == 0
+    assert not filecmp.cmp(other / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)

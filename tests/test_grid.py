@@ -1,0 +1,69 @@
+import numpy as np
+
+from rbpf.grid import GridSet
+from rbpf.mapper import SensorModel, integrate_scan
+
+MODEL = SensorModel(max_range=20.0, max_urange=10.0)
+
+
+def _scan(nb=90):
+    return np.full(nb, 4.0, dtype=np.float32), np.linspace(-np.pi, np.pi, nb, endpoint=False)
+
+
+def test_fork_shares_and_writes_copy():
+    g = GridSet(1, 0.1, tile_shift=3)
+    r, a = _scan()
+    integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
+    used = g.tiles_in_use
+    before = g.window(0, -60, -60, 120, 120).copy()
+    g.fork([0, 0, 0])
+    assert g.tiles_in_use == used                        # forking copies no tile
+    assert np.all(g.ref[g.tables[0][g.tables[0] >= 0]] == 3)
+    # write through fork 1 only
+    integrate_scan(g, [1], np.array([[0.3, 0.0, 0.0]]), np.zeros(3), r, a, MODEL)
+    np.testing.assert_array_equal(g.window(0, -60, -60, 120, 120), before)
+    np.testing.assert_array_equal(g.window(2, -60, -60, 120, 120), before)
+    assert not np.array_equal(g.window(1, -60, -60, 120, 120), before)
+    assert g.tiles_in_use > used
+
+
+def test_counts_return_to_zero_and_tiles_are_reused():
+    g = GridSet(1, 0.1, tile_shift=3)
+    r, a = _scan()
+    integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
+    g.fork(np.zeros(5, dtype=int))
+    for k in range(5):
+        integrate_scan(g, [k], np.array([[0.1 * k, 0.0, 0.0]]), np.zeros(3), r, a, MODEL)
+    peak_cap = g.capacity
+    g.fork([2])          # drop all but one
+    live = set(g.tables[0][g.tables[0] >= 0].tolist())
+    assert all(g.ref[t] == 1 for t in live)
+    assert g.tiles_in_use == len(live)
+    g.release()
+    assert g.tiles_in_use == 0
+    assert np.all(g.ref == 0)
+    # reuse: the pool does not grow for the same work again
+    integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
+    assert g.capacity == peak_cap
+
+
+def test_grows_in_every_direction():
+    g = GridSet(1, 0.05, tile_shift=4)
+    r = np.array([9.0], dtype=np.float32)
+    for x, y, t in [(0, 0, 0), (-100, -50, np.pi), (200, 80, 0.5), (-7, 300, -2.0)]:
+        integrate_scan(g, [0], np.array([[x, y, t]]), np.zeros(3), r, np.zeros(1), MODEL)
+    for x, y, t in [(0, 0, 0), (-100, -50, np.pi), (200, 80, 0.5), (-7, 300, -2.0)]:
+        ex, ey = x + 9.0 * np.cos(t), y + 9.0 * np.sin(t)
+        i, j = g.world_to_cell(ex, ey)
+        assert g.window(0, int(i), int(j), 1, 1)[0, 0] > 0      # the hit cell
+        i0, j0 = g.world_to_cell(x + 0.01, y + 0.01)
+        assert g.window(0, int(i0), int(j0), 1, 1)[0, 0] < 0    # the laser's own cell is free
+
+
+def test_world_cell_roundtrip():
+    g = GridSet(1, 0.05)
+    i, j = g.world_to_cell(np.array([-0.01, 0.0, 0.049, 0.05]), np.array([1.0, -1.0, 2.5, -0.075]))
+    assert i.tolist() == [-1, 0, 0, 1] and j.tolist() == [20, -20, 50, -2]
+    x, y = g.cell_to_world(i, j)
+    i2, j2 = g.world_to_cell(x, y)
+    assert i2.tolist() == i.tolist() and j2.tolist() == j.tolist()

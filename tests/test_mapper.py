@@ -1,0 +1,90 @@
+import math
+
+import numpy as np
+import pytest
+
+from rbpf.grid import GridSet
+from rbpf.mapper import SensorModel, integrate_scan, probability
+from reference import integrate_ref, logodds_update_ref
+from scanmatch.tiles import NCH
+
+
+def _dense_cells(g, k=0):
+    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy]."""
+    out = {}
+    t = g.tile_size
+    for ty, tx in zip(*np.nonzero(g.tables[k] >= 0)):
+        tile = g.pool[g.tables[k, ty, tx]]
+        for a in range(t):
+            for b in range(t):
+                v = tile[a, b]
+                if v[2] > 0:
+                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = v.tolist()
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_integrate_matches_reference(seed):
+    rng = np.random.default_rng(seed)
+    model = SensorModel(l_occ=0.9, l_free=-0.45, l_0=0.1, l_min=-1.5, l_max=2.5, max_range=8.0, max_urange=6.0)
+    g = GridSet(1, 0.1, tile_shift=3, prior=model.l_0)
+    ref = {}
+    nb = 37
+    angles = np.linspace(-2.0, 2.0, nb)
+    mount = np.array([0.12, -0.05, 0.3])
+    for _ in range(6):
+        pose = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)])
+        ranges = rng.uniform(0.2, 9.0, nb).astype(np.float32)
+        ranges[rng.random(nb) < 0.1] = np.nan
+        ranges[rng.random(nb) < 0.05] = np.inf
+        ranges[rng.random(nb) < 0.05] = 0.0
+        ranges[rng.random(nb) < 0.05] = -1.0
+        integrate_scan(g, [0], pose[None], mount, ranges, angles, model)
+        integrate_ref(ref, pose, mount, ranges.astype(np.float64), angles, 0.1, model)
+    got = _dense_cells(g)
+    assert set(got) == set(ref)
+    for c, v in ref.items():
+        np.testing.assert_allclose(got[c], v, rtol=1e-5, atol=1e-5, err_msg=str(c))
+
+
+def test_logodds_algebra_matches_the_seeds_formula():
+    # l_t = l_{t-1} + inverse_model - l_0 ; p = 1 - 1 / (1 + exp(l))
+    l0 = math.log(0.5 / 0.5)
+    l_occ, l_free = math.log(0.7 / 0.3), math.log(0.4 / 0.6)
+    l = l0
+    for hit in (True, True, False, True):
+        l = logodds_update_ref(l, hit, l_occ, l_free, l0, -10, 10)
+    assert l == pytest.approx(3 * l_occ + l_free)
+    # the same as the Bayes update in probabilities
+    p = 0.5
+    for z in (0.7, 0.7, 0.4, 0.7):
+        p = z * p / (z * p + (1 - z) * (1 - p))
+    assert probability(np.array([l]))[0] == pytest.approx(p)
+    assert probability(np.array([0.0]))[0] == 0.5
+
+
+def test_beam_rules_single_ray():
+    g = GridSet(1, 1.0, tile_shift=2)
+    model = SensorModel(l_occ=1.0, l_free=-0.5, max_range=10.0, max_urange=5.0, l_min=-9, l_max=9)
+    # a hit at 3.5: cells 0..2 free, cell 3 occupied
+    integrate_scan(g, [0], np.array([[0.5, 0.5, 0.0]]), np.zeros(3), np.array([3.0]), np.array([0.0]), model)
+    lo = g.window(0, 0, 0, 8, 1)[0]
+    np.testing.assert_allclose(lo[:5], [-0.5, -0.5, -0.5, 1.0, 0.0])
+    # at maxRange (10): no hit, clears up to maxUrange (5 from x = 0.5 -> cell 5)
+    g2 = GridSet(1, 1.0, tile_shift=2)
+    integrate_scan(g2, [0], np.array([[0.5, 0.5, 0.0]]), np.zeros(3), np.array([10.0]), np.array([0.0]), model)
+    lo = g2.window(0, 0, 0, 8, 1)[0]
+    np.testing.assert_allclose(lo, [-0.5] * 6 + [0.0, 0.0])
+    # beyond maxUrange but below maxRange: also no hit, cut at maxUrange
+    g3 = GridSet(1, 1.0, tile_shift=2)
+    integrate_scan(g3, [0], np.array([[0.5, 0.5, 0.0]]), np.zeros(3), np.array([7.0]), np.array([0.0]), model)
+    np.testing.assert_allclose(g3.window(0, 0, 0, 8, 1)[0], [-0.5] * 6 + [0.0, 0.0])
+
+
+def test_clamping():
+    g = GridSet(1, 1.0, tile_shift=2)
+    model = SensorModel(l_occ=1.0, l_free=-0.5, max_range=10.0, max_urange=5.0, l_min=-1.2, l_max=2.5)
+    for _ in range(10):
+        integrate_scan(g, [0], np.array([[0.5, 0.5, 0.0]]), np.zeros(3), np.array([3.0]), np.array([0.0]), model)
+    lo = g.window(0, 0, 0, 4, 1)[0]
+    np.testing.assert_allclose(lo, [-1.2, -1.2, -1.2, 2.5])

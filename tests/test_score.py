@@ -1,0 +1,80 @@
+import numpy as np
+import pytest
+
+from rbpf.grid import GridSet
+from rbpf.mapper import SensorModel, integrate_scan
+from rbpf.sim import SimConfig, raycast, world_segments
+from reference import integrate_ref, nearest_occupied_ref, score_ref
+from scanmatch.field import likelihood_field, nearest_distance
+from scanmatch.optimize import hill_climb
+from scanmatch.score import score_pose, used_beams
+
+MODEL = SensorModel(max_range=30.0, max_urange=29.0)
+RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
+
+
+def _scan_at(pose, n=181):
+    segs = world_segments()
+    ang = np.linspace(-np.pi / 2, np.pi / 2, n)
+    dirs = np.stack([np.cos(pose[2] + ang), np.sin(pose[2] + ang)], axis=1)
+    r = raycast(segs, pose[0], pose[1], dirs, 30.0)
+    r[~np.isfinite(r)] = 81.0
+    return r, ang
+
+
+def _map(poses, res=0.047):
+    g = GridSet(1, res)
+    cells = {}
+    for p in poses:
+        r, a = _scan_at(p)
+        integrate_scan(g, [0], np.array([p]), np.zeros(3), r, a, MODEL)
+        integrate_ref(cells, p, np.zeros(3), r, a, res, MODEL)
+    return g, cells
+
+
+def test_score_matches_reference():
+    from test_mapper import _dense_cells
+
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    cells = _dense_cells(g)   # the same cells, read out one by one (the mapper has its own reference test)
+    rng = np.random.default_rng(0)
+    r, a = _scan_at((6.0, 2.5, 0.1))
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    for _ in range(20):
+        p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
+        got = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], np.zeros(3),
+                         bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
+        ref = score_ref(cells, RES, p, np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("offset", [(0.12, -0.08, 0.04), (-0.15, 0.1, -0.05), (0.05, 0.15, 0.0)])
+def test_hill_climb_recovers_a_known_offset(offset):
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
+    truth = np.array([6.0, 2.5, 0.1])
+    r, a = _scan_at(truth)
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    start = truth + offset
+    x, y, t, s, _ = hill_climb(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, start[0], start[1],
+                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5)
+    assert np.hypot(x - truth[0], y - truth[1]) < 0.02
+    assert abs(t - truth[2]) < 0.01
+
+
+def test_dense_field_against_brute_force():
+    rng = np.random.default_rng(3)
+    occ = rng.random((30, 40)) < 0.05
+    d = nearest_distance(occ, np.tile(np.arange(40) + 0.5, (30, 1)), np.tile((np.arange(30) + 0.5)[:, None], (1, 40)), 2)
+    np.testing.assert_allclose(d, nearest_occupied_ref(occ, 2))
+    f = likelihood_field(occ, 0.05, 0.05)
+    full = nearest_occupied_ref(occ, 60) * 0.05
+    np.testing.assert_allclose(f, np.exp(-full ** 2 / 0.05), rtol=1e-9)
+
+
+def test_used_beams_rules():
+    r = np.array([1.0, np.nan, 0.0, -1.0, 40.0, 29.5, 5.0, np.inf])
+    a = np.zeros(r.size)
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    np.testing.assert_allclose(bx, [1.0, 5.0])
+    bx, *_ = used_beams(np.arange(1.0, 11.0), np.zeros(10), 30.0, 29.0, 2, 0.05)
+    np.testing.assert_allclose(bx, [3.0, 6.0, 9.0])
