@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""The one way rbpf's speed is measured: `rbpf run` on a log for a list of particle counts.
+
+Each run is a fresh subprocess (so peak RSS is its own) with a warm numba cache; the JIT compile time is
+measured separately as (cold-cache wall - warm-cache wall) of one small run. Prints a table and, with
+--json, writes all figures.
+
+    python scripts/bench.py ../shared/datasets/intel/intel.clf --particles 1 10 30 100 300 \
+        --relations ../shared/datasets/intel/intel.relations --linearUpdate 0.5 --angularUpdate 0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+CHILD = r"""
+import json, os, resource, sys, time
+t0 = time.perf_counter(); c0 = time.process_time()
+from rbpf.config import Config
+from rbpf.pipeline import RunJob
+args = json.loads(sys.argv[1])
+cfg = Config.from_dict(args["config"], "bench")
+t_import = time.perf_counter() - t0
+m = RunJob(args["log"], args["out"], cfg, progress=False).run()
+out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "import_s": t_import,
+       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+       "scans": m["scans"], "updates": m["updates"], "resamplings": m["resamplings"],
+       "stages_s": m["stages_s"], "log_duration_s": None}
+if args.get("relations"):
+    from rbpf.evaluate import evaluate_files
+    out["eval"] = evaluate_files(os.path.join(args["out"], "trajectory.txt"), args["relations"])
+from rbpf.logs import open_log
+first = last = None
+for s in open_log(args["log"]):
+    first = s.stamp if first is None else first
+    last = s.stamp
+out["log_duration_s"] = last - first
+print("BENCH " + json.dumps(out))
+"""
+
+
+def run_child(log, out, config, relations=None, env=None):
+    arg = json.dumps({"log": log, "out": out, "config": config, "relations": relations})
+    p = subprocess.run([sys.executable, "-c", CHILD, arg], capture_output=True, text=True, env=env)
+    if p.returncode != 0:
+        sys.stderr.write(p.stderr)
+        raise SystemExit(f"bench: run failed ({p.returncode})")
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("BENCH ")][-1]
+    return json.loads(line[6:])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("log")
+    ap.add_argument("--particles", type=int, nargs="+", default=[1, 10, 30])
+    ap.add_argument("--relations")
+    ap.add_argument("--linearUpdate", type=float, default=0.5)
+    ap.add_argument("--angularUpdate", type=float, default=0.5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-compile", action="store_true", help="skip the cold/warm JIT measurement")
+    ap.add_argument("--json", metavar="FILE")
+    a = ap.parse_args(argv)
+    base = {"linearUpdate": a.linearUpdate, "angularUpdate": a.angularUpdate, "seed": a.seed}
+    rows = []
+    result = {"log": a.log, "config": base, "runs": rows}
+    with tempfile.TemporaryDirectory() as tmp:
+        if not a.no_compile:
+            from rbpf.pipeline import sample_log_path
+
+            cold_env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cold"))
+            small = {"particles": 1, **base}
+            cold = run_child(sample_log_path(), os.path.join(tmp, "cold"), small, env=cold_env)
+            warm = run_child(sample_log_path(), os.path.join(tmp, "warm"), small, env=cold_env)
+            result["jit"] = {"cold_wall_s": cold["wall_s"], "warm_wall_s": warm["wall_s"],
+                             "compile_s": cold["wall_s"] - warm["wall_s"], "warm_import_s": warm["import_s"]}
+            print(f"JIT: cold-cache run {cold['wall_s']:.1f} s, warm {warm['wall_s']:.1f} s -> compile "
+                  f"{cold['wall_s'] - warm['wall_s']:.1f} s; warm start (imports) {warm['import_s']:.2f} s")
+        run_child(a.log, os.path.join(tmp, "warmup"), {"particles": 1, **base})  # fill the cache for this log
+        for n in a.particles:
+            r = run_child(a.log, os.path.join(tmp, f"p{n}"), {"particles": n, **base}, a.relations)
+            r["particles"] = n
+            rows.append(r)
+    hdr = (f"{'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
+           f"{'match':>6} {'prop':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
+    print(hdr)
+    for r in rows:
+        st = r["stages_s"]
+        e = r.get("eval", {})
+        print(f"{r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
+              f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
+              f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('matching', 0):>6.1f} "
+              f"{st.get('proposal', 0):>6.1f} {st.get('mapping', 0):>6.1f} {st.get('resampling', 0):>6.1f} "
+              f"{st.get('outputs', 0):>6.1f} {e.get('trans_mean', float('nan')):>7.4f} "
+              f"{e.get('rot_mean', float('nan')):>7.3f}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
