@@ -61,9 +61,16 @@ def cmd_map(args) -> int:
 def cmd_run(args) -> int:
     from rbpf.pipeline import RunJob
 
+    from rbpf.pipeline import interruptible
+
     cfg = _config_from(args)
-    m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines).run()
+    with interruptible() as stop:
+        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop).run()
     _report_skipped(m)
+    if m.get("interrupted"):
+        print(f"run: interrupted by {m['interrupted']} after {m['scans']} scans; trajectory, map and metrics "
+              f"so far written to {args.out}", file=sys.stderr)
+        return 143 if m["interrupted"] == "SIGTERM" else 130
     print(f"run: {m['scans']} scans, {m['updates']} updates, {m['resamplings']} resamplings, "
           f"{m['wall_s']:.1f} s -> {args.out}")
     return 0

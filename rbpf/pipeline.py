@@ -105,6 +105,46 @@ class MapJob:
         return metrics
 
 
+class StopFlag:
+    """Set by Ctrl-C or SIGTERM (see :func:`interruptible`); a run checks it after every scan and stops there,
+    writing what it computed so far."""
+
+    def __init__(self):
+        self.signal_name = None
+
+    def __bool__(self):
+        return self.signal_name is not None
+
+
+def interruptible():
+    """A context that yields a :class:`StopFlag` which SIGINT and SIGTERM set, for the duration of a run."""
+    import contextlib
+    import signal
+
+    @contextlib.contextmanager
+    def ctx():
+        flag = StopFlag()
+
+        def handler(signum, frame):
+            if flag:                       # a second signal: stop now
+                raise KeyboardInterrupt
+            flag.signal_name = signal.Signals(signum).name
+
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            for s in old:
+                signal.signal(s, handler)
+        except ValueError:  # not the main thread
+            old = {}
+        try:
+            yield flag
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    return ctx()
+
+
 class Gate:
     """GMapping's update gating: integrate a scan when the odometry has travelled linearUpdate metres or
     turned angularUpdate radians since the last update, or temporalUpdate seconds passed (when > 0)."""
@@ -160,7 +200,8 @@ class RunJob:
     """``rbpf run``: the particle filter over a log; writes the corrected trajectory and map."""
 
     def __init__(self, log, out_dir, cfg: Config, skip_bad_lines=False, progress: bool | None = None,
-                 visualizer=None):
+                 visualizer=None, stop=None):
+        self.stop = stop if stop is not None else StopFlag()
         self.log = resolve_log(log)
         self.out_dir = out_dir
         self.cfg = cfg
@@ -198,10 +239,11 @@ class RunJob:
         stamps, odom, neffs, scores = [], [], [], []
         t_read = 0.0
         t = time.perf_counter()
+        self.interrupted = None
         for k, scan in enumerate(reader):
             t_read += time.perf_counter() - t
-            stamps.append(scan.stamp_str)
-            odom.append(scan.odom)
+            if self.stop:
+                break
             if gate(scan):
                 info = pf.update(scan, k)
                 neffs.append(info["neff"])
@@ -209,7 +251,12 @@ class RunJob:
                 if self.viz is not None:
                     self.viz.update(pf, scan, k, info)
                 bar.update(k + 1, updates=pf.updates, neff=info["neff"])
+            stamps.append(scan.stamp_str)
+            odom.append(scan.odom)
             t = time.perf_counter()
+        if self.stop:
+            # keep what was computed: the outputs are written for the scans processed so far
+            self.interrupted = self.stop.signal_name
         bar.close()
         pf.times["read"] = t_read
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
@@ -222,6 +269,8 @@ class RunJob:
         from rbpf.outputs import write_map, write_text, write_trajectory
 
         pf, cfg = st["pf"], self.cfg
+        if pf.updates == 0:
+            raise InputError(f"{self.log}: interrupted before the first scan was processed; nothing to write")
         best = pf.best()
         upd_scans, upd_poses = pf.tree.path(pf.nodes[best])
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
@@ -232,7 +281,10 @@ class RunJob:
         model = sensor_model(cfg)
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)
+        last = int(upd_scans[-1])
         for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines)):
+            if k > last:
+                break
             p = pose_of.get(k)
             if p is not None:
                 integrate_scan(grids, which, p[None], scan.laser_pose, scan.ranges, scan.angles, model)
@@ -248,4 +300,5 @@ class RunJob:
             "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
             "read": st["stats"].as_dict(), "map": info, "map_quality": map_quality(prob),
             "tiles_peak": pf.grids.capacity, "stages_s": dict(pf.times),
+            "interrupted": getattr(self, "interrupted", None),
         }

@@ -59,3 +59,27 @@ def test_same_seed_same_trajectory(sim_drift, run_drift, tmp_path):
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(other), "--particles", "20",
                  "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "8"]) == 0
     assert not filecmp.cmp(other / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
+
+
+def test_sigterm_leaves_the_outputs_so_far(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "rbpf", "run", "--out", str(out), "--particles", "30"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(8.0)   # past start-up and into the filter
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    if p.returncode == 0:
+        pytest.skip("the run finished before the signal")
+    assert p.returncode == 143, err
+    assert "interrupted by SIGTERM" in err
+    lines = (out / "trajectory.txt").read_text().splitlines()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] == "SIGTERM" and len(lines) == m["scans"] > 0
+    assert (out / "map.pgm").exists()
+    assert not [f for f in os.listdir(out) if f.endswith(".tmp")]
