@@ -3,8 +3,9 @@ no-return readings, odometry with noise and systematic drift. Writes a CARMEN lo
 
 Outputs in DIR: ``sim.clf`` (or ``sim.clf.gz``; ODOM at 20 Hz, FLASER at 5 Hz), ``ground_truth.txt``
 (``t x y theta`` at every scan), ``relations.txt`` (benchmark format ``t1 t2 x y z roll pitch yaw``),
-``walls.txt`` (``x1 y1 x2 y2`` per segment), ``observed_walls.npy`` (global cell indices (i, j) at
-``delta`` of every noiseless beam end point, the wall cells a perfect map must show).
+``walls.txt`` (``x1 y1 x2 y2`` per segment), ``ground_truth_map.pgm/.yaml/.png/.npy`` (the walls rasterised
+at ``delta``: occupied 1, free 0 inside the outer wall), ``observed_walls.npy`` (global cell indices (i, j)
+at ``delta`` of every noiseless beam end point, the wall cells a perfect map must show).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def world_segments() -> np.ndarray:
     for x in (8.0, 12.0, 16.0):                # niches in the central block
         segs.append((x, 5.0, x, 4.4))
         segs.append((x + 1.0, 11.0, x + 1.0, 11.6))
-    return np.array(segs, dtype=np.float64)
+    return np.round(np.array(segs, dtype=np.float64), 3)   # exactly what walls.txt holds
 
 
 def raycast(segs: np.ndarray, ox: float, oy: float, dirs: np.ndarray, max_range: float) -> np.ndarray:
@@ -207,5 +208,21 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             d = _rel(gt[i], gt[j])
             f.write(f"{stamps[i]} {stamps[j]} {d[0]:.6f} {d[1]:.6f} 0.000000 0.000000 0.000000 {d[2]:.6f}\n")
     np.savetxt(os.path.join(out_dir, "walls.txt"), segs, fmt="%.3f")
+    _write_truth_map(out_dir, segs, cfg.delta)
     np.save(os.path.join(out_dir, "observed_walls.npy"), np.array(sorted(observed), dtype=np.int64))
     return {"log": log_path, "scans": m, "relations": len(pairs), "delta": cfg.delta}
+
+
+def _write_truth_map(out_dir, segs, delta):
+    from rbpf.outputs import write_map
+
+    lo = np.floor(segs[:, [0, 1]].min(axis=0).clip(max=segs[:, [2, 3]].min(axis=0)) / delta).astype(int) - 2
+    hi = np.floor(np.maximum(segs[:, [0, 1]].max(axis=0), segs[:, [2, 3]].max(axis=0)) / delta).astype(int) + 3
+    w, h = hi - lo
+    prob = np.zeros((h, w), dtype=np.float32)
+    for x0, y0, x1, y1 in segs:
+        t = np.linspace(0.0, 1.0, int(np.hypot(x1 - x0, y1 - y0) / (delta / 10)) + 2)
+        ii = np.floor((x0 + t * (x1 - x0)) / delta).astype(int) - lo[0]
+        jj = np.floor((y0 + t * (y1 - y0)) / delta).astype(int) - lo[1]
+        prob[jj, ii] = 1.0
+    write_map(out_dir, prob, (lo[0] * delta, lo[1] * delta), delta, name="ground_truth_map")

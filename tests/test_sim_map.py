@@ -56,3 +56,9 @@ def test_map_from_trajectory_file(sim_drift, tmp_path):
                  str(sim_drift / "ground_truth.txt")]) == 0
     precision, recall = precision_recall(out / "map.yaml", sim_drift)
     assert precision >= 0.95 and recall >= 0.95, (precision, recall)
+
+
+def test_ground_truth_map_holds_the_walls(sim_exact):
+    prob, origin, res = read_map(sim_exact / "ground_truth_map.yaml")
+    gt = wall_cells(np.loadtxt(sim_exact / "walls.txt"), origin, res, prob.shape)
+    np.testing.assert_array_equal(prob > 0.5, gt)
