@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from rbpf.errors import InputError
-from rbpf.outputs import read_trajectory
+from rbpf.outputs import read_trajectory, text_rows
 
 
 def _key(s: str) -> str:
@@ -25,23 +25,14 @@ def _key(s: str) -> str:
 
 
 def read_relations(path):
+    """(t1, t2, x, y, yaw) of each line of a relations file ``t1 t2 x y z roll pitch yaw``."""
     rows = []
-    try:
-        f = open(path)
-    except OSError as e:
-        raise InputError(f"{path}: cannot open: {e.strerror}") from None
-    with f:
-        for n, line in enumerate(f, 1):
-            tok = line.split()
-            if not tok or tok[0].startswith("#"):
-                continue
-            if len(tok) < 8:
-                raise InputError(f"{path}:{n}: a relation needs 8 fields 't1 t2 x y z roll pitch yaw', found {len(tok)}")
-            try:
-                vals = [float(v) for v in (tok[2], tok[3], tok[7])]
-            except ValueError:
-                raise InputError(f"{path}:{n}: a field is not a number") from None
-            rows.append((tok[0], tok[1], *vals))
+    for n, tok in text_rows(path, 8, "t1 t2 x y z roll pitch yaw"):
+        try:
+            vals = [float(v) for v in (tok[2], tok[3], tok[7])]
+        except ValueError:
+            raise InputError(f"{path}:{n}: a field is not a number") from None
+        rows.append((tok[0], tok[1], *vals))
     if not rows:
         raise InputError(f"{path}: no relations")
     return rows

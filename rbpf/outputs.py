@@ -153,11 +153,11 @@ def write_trajectory(out_dir, stamps_str, poses, name: str = "trajectory") -> No
                     f"{np.sin(p[2] / 2):.9f} {np.cos(p[2] / 2):.9f}\n")
 
 
-def read_trajectory(path):
-    """(stamp strings, (N, 3) poses) of a ``t x y theta`` file; raises InputError naming file:line."""
+def text_rows(path, min_fields: int, form: str):
+    """(line number, tokens) of each non-empty, non-comment line of a whitespace-separated text file;
+    InputError naming file:line when a line has fewer than ``min_fields`` fields (``form`` shows the form)."""
     from rbpf.errors import InputError
 
-    stamps, poses = [], []
     try:
         f = open(path)
     except OSError as e:
@@ -167,15 +167,24 @@ def read_trajectory(path):
             tok = line.split()
             if not tok or tok[0].startswith("#"):
                 continue
-            if len(tok) < 4:
-                raise InputError(f"{path}:{n}: expected 't x y theta', found {len(tok)} fields")
-            try:
-                p = [float(tok[1]), float(tok[2]), float(tok[3])]
-                float(tok[0])
-            except ValueError:
-                raise InputError(f"{path}:{n}: a field is not a number") from None
-            stamps.append(tok[0])
-            poses.append(p)
+            if len(tok) < min_fields:
+                raise InputError(f"{path}:{n}: expected '{form}', found {len(tok)} fields")
+            yield n, tok
+
+
+def read_trajectory(path):
+    """(stamp strings, (N, 3) poses) of a ``t x y theta`` file; raises InputError naming file:line."""
+    from rbpf.errors import InputError
+
+    stamps, poses = [], []
+    for n, tok in text_rows(path, 4, "t x y theta"):
+        try:
+            p = [float(tok[1]), float(tok[2]), float(tok[3])]
+            float(tok[0])
+        except ValueError:
+            raise InputError(f"{path}:{n}: a field is not a number") from None
+        stamps.append(tok[0])
+        poses.append(p)
     if not poses:
         raise InputError(f"{path}: no poses")
     return stamps, np.array(poses)
