@@ -54,6 +54,21 @@ def run_child(log, out, config, relations=None, env=None):
     return json.loads(line[6:])
 
 
+HEADER = (f"{'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
+          f"{'match':>6} {'prop':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
+
+
+def _row(r) -> str:
+    st = r["stages_s"]
+    e = r.get("eval", {})
+    return (f"{r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
+            f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
+            f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('matching', 0):>6.1f} "
+            f"{st.get('proposal', 0):>6.1f} {st.get('mapping', 0):>6.1f} {st.get('resampling', 0):>6.1f} "
+            f"{st.get('outputs', 0):>6.1f} {e.get('trans_mean', float('nan')):>7.4f} "
+            f"{e.get('rot_mean', float('nan')):>7.3f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log")
@@ -81,25 +96,15 @@ def main(argv=None) -> int:
             print(f"JIT: cold-cache run {cold['wall_s']:.1f} s, warm {warm['wall_s']:.1f} s -> compile "
                   f"{cold['wall_s'] - warm['wall_s']:.1f} s; warm start (imports) {warm['import_s']:.2f} s")
         run_child(a.log, os.path.join(tmp, "warmup"), {"particles": 1, **base})  # fill the cache for this log
+        print(HEADER, flush=True)
         for n in a.particles:
             r = run_child(a.log, os.path.join(tmp, f"p{n}"), {"particles": n, **base}, a.relations)
             r["particles"] = n
             rows.append(r)
-    hdr = (f"{'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
-           f"{'match':>6} {'prop':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
-    print(hdr)
-    for r in rows:
-        st = r["stages_s"]
-        e = r.get("eval", {})
-        print(f"{r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
-              f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
-              f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('matching', 0):>6.1f} "
-              f"{st.get('proposal', 0):>6.1f} {st.get('mapping', 0):>6.1f} {st.get('resampling', 0):>6.1f} "
-              f"{st.get('outputs', 0):>6.1f} {e.get('trans_mean', float('nan')):>7.4f} "
-              f"{e.get('rot_mean', float('nan')):>7.3f}")
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(result, f, indent=2)
+            print(_row(r), flush=True)          # each row as it is measured; a long run loses nothing
+            if a.json:
+                with open(a.json, "w") as f:
+                    json.dump(result, f, indent=2)
     return 0
 
 
