@@ -69,13 +69,12 @@ def test_sigterm_leaves_the_outputs_so_far(tmp_path):
     import time
 
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "rbpf", "run", "--out", str(out), "--particles", "30"],
+    # 300 particles on the sample: about two minutes of work, so the signal always lands mid-run
+    p = subprocess.Popen([sys.executable, "-m", "rbpf", "run", "--out", str(out), "--particles", "300"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(8.0)   # past start-up and into the filter
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=120)
-    if p.returncode == 0:
-        pytest.skip("the run finished before the signal")
     assert p.returncode == 143, err
     assert "interrupted by SIGTERM" in err
     lines = (out / "trajectory.txt").read_text().splitlines()
