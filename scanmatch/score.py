@@ -24,16 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-from scanmatch.tiles import HITS, SX, SY, VISITS
-
-
-@njit(cache=True, inline="always")
-def _cell(pool, table, tox, toy, shift, i, j):
-    tx = (i >> shift) - tox
-    ty = (j >> shift) - toy
-    if tx < 0 or ty < 0 or ty >= table.shape[0] or tx >= table.shape[1]:
-        return -1
-    return table[ty, tx]
+from scanmatch.tiles import HITS, SX, SY, VISITS, tile_of
 
 
 @njit(cache=True)
@@ -73,7 +64,7 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
             for yy in range(-kernel, kernel + 1):
                 i = ie + xx
                 j = je + yy
-                t = _cell(pool, table, tox, toy, shift, i, j)
+                t = tile_of(table, tox, toy, shift, i, j)
                 if t < 0:
                     continue
                 v = pool[t, j & m, i & m, VISITS]
@@ -84,7 +75,7 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                     continue
                 i2 = i + di
                 j2 = j + dj
-                t2 = _cell(pool, table, tox, toy, shift, i2, j2)
+                t2 = tile_of(table, tox, toy, shift, i2, j2)
                 if t2 >= 0:
                     v2 = pool[t2, j2 & m, i2 & m, VISITS]
                     if v2 > 0.0 and pool[t2, j2 & m, i2 & m, HITS] / v2 >= occ_thr:

@@ -34,7 +34,6 @@ from rbpf.errors import InputError, LogFormatError
 from rbpf.logs.scan import Scan
 
 LASER_TYPES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
-KNOWN_TYPES = LASER_TYPES + ("ODOM", "PARAM")
 
 
 def wrap(a: float) -> float:
@@ -174,7 +173,7 @@ class CarmenReader:
         rel = relative_pose(robot, laser)
         if abs(rel[0]) + abs(rel[1]) + abs(rel[2]) > 1e-4:
             return np.array(rel)
-        key = "robot_rearlaser_offset" if kind in ("RLASER", "ROBOTLASER2") and kind == "RLASER" else "robot_frontlaser_offset"
+        key = "robot_rearlaser_offset" if kind == "RLASER" else "robot_frontlaser_offset"
         try:
             off = float(self.params.get(key, "0"))
         except ValueError:
