@@ -30,7 +30,7 @@ class Config:
     maxRange: float | None = None       # readings at or above: no return (from the log when not set)
     maxUrange: float | None = None      # rays are cut here (from the log when not set)
     # scan matcher (GMapping names)
-    sigma: float = 0.1                  # hill-climb score exp(-d^2 / (2 sigma^2)), a std. dev. (m); see scanmatch.score
+    sigma: float = 0.05                 # hill-climb score exp(-d^2 / (2 sigma^2)), a std. dev. (m), annealed
     kernelSize: int = 1                 # cells searched around each beam end point
     lstep: float = 0.05                 # initial linear step of the hill climb (m)
     astep: float = 0.05                 # initial angular step (rad)
@@ -41,8 +41,8 @@ class Config:
     fullnessThreshold: float = 0.1      # a cell with hits / visits above this is occupied for matching
     # motion model (odometry model, Probabilistic Robotics 5.4)
     srr: float = 0.1                    # translation error from translation
-    srt: float = 0.2                    # translation error from rotation
-    str: float = 0.1                    # rotation error from translation
+    srt: float = 0.2                    # rotation error from translation (as GMapping's code applies it)
+    str: float = 0.1                    # translation error from rotation (as GMapping's code applies it)
     stt: float = 0.2                    # rotation error from rotation
     # update gating
     linearUpdate: float = 1.0
@@ -63,6 +63,7 @@ class Config:
     lMin: float = -2.0
     lMax: float = 3.5
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
+    odomSource: str = "auto"            # "auto": ODOM lines where the log has them; "line": the laser lines' own
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
 
     def __post_init__(self):
@@ -78,6 +79,7 @@ class Config:
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
+            ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),

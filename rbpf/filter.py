@@ -7,8 +7,9 @@ One update (Grisetti, Stachniss, Burgard 2007):
 3. improved proposal: when the mode's score exceeds ``minimumScore``, the poses on a small grid around the
    mode (``llsamplerange/llsamplestep``, ``lasamplerange/lasamplestep``) are weighted by likelihood x motion
    prior; the Gaussian fitted to them is sampled for the new pose, and the log weight grows by the log of
-   their mean (the proposal's normaliser). A failed match keeps the motion sample, weighted by its
-   likelihood;
+   their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or a mode
+   more than GATE = 4 standard deviations of the motion model from the odometry prediction) keeps the
+   motion sample, weighted by its likelihood;
 4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles);
 5. resampling: Neff of the weights exp((w - max w) / (ogain N)), as GMapping smooths them; systematic
    resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights.
@@ -33,6 +34,7 @@ from scanmatch.optimize import hill_climb
 from scanmatch.score import score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
+GATE = 4.0   # standard deviations of the motion model within which a scan-match mode is accepted
 
 
 @njit(cache=True, parallel=True)
@@ -64,7 +66,14 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
     ok = np.zeros(n, dtype=np.bool_)
     for k in prange(n):
         table = tables[k]
-        if score[k] > min_score:
+        good = score[k] > min_score
+        if good:
+            # a mode the motion model rules out (beyond GATE sigmas of the odometry prediction) is a failed
+            # match: greedy search can walk into a wrong optimum that the tempered weights would not punish
+            lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
+                                     rot1, trans, rot2, srr, srt, str_, stt)
+            good = lpm > -0.5 * GATE * GATE
+        if good:
             a = np.empty(nk)
             for j in range(nk):
                 qx = mode[k, 0] + offsets[j, 0]

@@ -3,10 +3,12 @@
 An odometry increment between poses a and b is (rot1, trans, rot2): turn, drive straight, turn. Driving
 backwards is read as a negative translation (so a reversing robot does not look like a half turn). The
 noise standard deviations are
-    rot1:  stt |rot1| + str |trans|        trans: srr |trans| + srt (|rot1| + |rot2|)
-    rot2:  stt |rot2| + str |trans|
-(srr: translation from translation, srt: translation from rotation, str: rotation from translation,
-stt: rotation from rotation), with a small floor so a standing robot still has a proper density.
+    rot1:  stt |rot1| + srt |trans|        trans: srr |trans| + str (|rot1| + |rot2|)
+    rot2:  stt |rot2| + srt |trans|
+with the parameters as GMapping's motion model applies them (srr: translation from translation, str:
+translation from rotation, srt: rotation from translation, stt: rotation from rotation; its ROS
+documentation swaps the descriptions of srt and str, its code does this), and a small floor so a standing
+robot still has a proper density.
 """
 
 from __future__ import annotations
@@ -42,9 +44,9 @@ def decompose(ax, ay, at, bx, by, bt):
 
 @njit(cache=True, inline="always")
 def sigmas(rot1, trans, rot2, srr, srt, str_, stt):
-    s1 = stt * abs(rot1) + str_ * abs(trans) + SIGMA_FLOOR
-    st = srr * abs(trans) + srt * (abs(rot1) + abs(rot2)) + SIGMA_FLOOR
-    s2 = stt * abs(rot2) + str_ * abs(trans) + SIGMA_FLOOR
+    s1 = stt * abs(rot1) + srt * abs(trans) + SIGMA_FLOOR
+    st = srr * abs(trans) + str_ * (abs(rot1) + abs(rot2)) + SIGMA_FLOOR
+    s2 = stt * abs(rot2) + srt * abs(trans) + SIGMA_FLOOR
     return s1, st, s2
 
 

@@ -75,7 +75,7 @@ class MapJob:
         traj = self._trajectory()
         model = sensor_model(self.cfg)
         grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
         bar = Progress("map", self.progress)
         which = np.zeros(1, dtype=np.int64)
         n = 0
@@ -234,7 +234,7 @@ class RunJob:
         model = sensor_model(cfg)
         pf = ParticleFilter(cfg, model, rng)
         gate = Gate(cfg)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
         bar = Progress("run", self.progress)
         stamps, odom, neffs, scores = [], [], [], []
         t_read = 0.0
@@ -282,7 +282,7 @@ class RunJob:
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)
         last = int(upd_scans[-1])
-        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines)):
+        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)):
             if k > last:
                 break
             p = pose_of.get(k)

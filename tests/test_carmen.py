@@ -132,3 +132,15 @@ def test_range_limits_detect_no_return_value(tmp_path):
     mr, mu = range_limits(_write(tmp_path, "".join(lines)))
     assert mr == pytest.approx(81.83, abs=1e-4)
     assert mu == 8.0
+
+
+def test_odom_source_line_and_odom(tmp_path):
+    text = ("ODOM 0.0 0.0 0.0 0 0 0 10.000000 h 0\n"
+            + _flaser(3, [1, 1, 1], (9, 9, 0), (9, 9, 0), "10.250000")
+            + "ODOM 1.0 2.0 0.4 0 0 0 11.000000 h 0\n")
+    p = _write(tmp_path, text)
+    s = list(open_log(p, odom_source="line"))[0]
+    np.testing.assert_allclose(s.odom, [9, 9, 0])
+    q = _write(tmp_path, _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "1.0"), "q.clf")
+    with pytest.raises(InputError, match="no ODOM line"):
+        list(open_log(q, odom_source="odom"))

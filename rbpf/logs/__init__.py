@@ -12,11 +12,12 @@ from rbpf.logs.scan import Scan
 __all__ = ["Scan", "open_log", "range_limits"]
 
 
-def open_log(path, *, skip_bad_lines: bool = False):
-    """The reader for a log path (CARMEN text logs, plain or gzipped)."""
+def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "auto"):
+    """The reader for a log path (CARMEN text logs, plain or gzipped). ``odom_source``: "auto" (ODOM lines
+    where the log has them, else the laser lines' odometry), "odom" or "line"."""
     from rbpf.logs.carmen import CarmenReader
 
-    return CarmenReader(path, skip_bad_lines=skip_bad_lines)
+    return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source)
 
 
 def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000):

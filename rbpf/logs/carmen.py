@@ -13,6 +13,8 @@ Conventions (see datasets/README.md):
   at the first/last message outside their span; gaps longer than ``max_odom_gap`` are bridged and counted).
   In a log without ODOM messages (mit-csail), the odometry fields of the laser line itself. One source per
   log: the two disagree by up to 0.76 m in intel.clf, so mixing them would make the trajectory jump.
+  ``odom_source="line"`` takes the laser line's odometry even where ODOM lines exist (the pose the logger
+  associated with that scan; GMapping's reader does this), ``"odom"`` insists on ODOM lines.
 - File order is not time order (intel.clf steps back by up to 0.9 s): scans are re-ordered in a bounded
   window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
 """
@@ -136,7 +138,10 @@ class CarmenReader:
     """
 
     def __init__(self, path, *, skip_bad_lines: bool = False, reorder_window: float = 5.0,
-                 max_odom_gap: float = 1.0):
+                 max_odom_gap: float = 1.0, odom_source: str = "auto"):
+        if odom_source not in ("auto", "odom", "line"):
+            raise ValueError(f"odom_source must be 'auto', 'odom' or 'line', got {odom_source!r}")
+        self.odom_source = odom_source
         self.path = os.fspath(path)
         self.skip_bad_lines = skip_bad_lines
         self.reorder_window = float(reorder_window)
@@ -258,10 +263,13 @@ class CarmenReader:
             if stamp_str == last_str:
                 st.skipped["duplicate timestamp"] += 1
                 return None
-            if odom_t:
+            if odom_t and self.odom_source != "line":
                 odom, how = self._odom_at(stamp, odom_t, odom_p)
                 st.odom_source[how] += 1
             else:
+                if self.odom_source == "odom":
+                    raise InputError(f"{self.path}: odomSource = 'odom' but no ODOM line came before the scan "
+                                     f"at line {lineno}")
                 odom = robot
                 st.odom_source["laser line"] += 1
             last_emitted, last_str = stamp, stamp_str
