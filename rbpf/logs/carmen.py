@@ -24,7 +24,6 @@ from __future__ import annotations
 import bisect
 import gzip
 import heapq
-import io
 import math
 import os
 from collections import Counter
@@ -93,8 +92,8 @@ def open_text_lines(path):
     with raw:
         head = raw.read(2)
         raw.seek(0)
-        stream = gzip.GzipFile(fileobj=raw) if head == b"\x1f\x8b" else raw
-        reader = io.BufferedReader(stream, 1 << 20) if stream is not raw else raw
+        # GzipFile is buffered in small chunks, so the lines before a cut in the stream still come through
+        reader = gzip.GzipFile(fileobj=raw) if head == b"\x1f\x8b" else raw
         n = 0
         while True:
             try:
@@ -280,7 +279,7 @@ class CarmenReader:
             st.scans += 1
             return Scan(stamp, stamp_str, ranges, angles, mount, odom, max_range, lineno)
 
-        for lineno, raw in open_text_lines(self.path):
+        for lineno, raw in self._lines():
             try:
                 text = raw.decode("utf-8")
             except UnicodeDecodeError:
@@ -339,6 +338,15 @@ class CarmenReader:
         if st.scans == 0:
             raise InputError(f"{self.path}: no laser messages (FLASER, RLASER, ROBOTLASER1, ROBOTLASER2) could be read"
                              + (f"; {st.skipped_summary()}" if st.skipped else ""))
+
+    def _lines(self):
+        """The file's lines; with skip_bad_lines a damaged compressed stream ends the read, counted."""
+        try:
+            yield from open_text_lines(self.path)
+        except LogFormatError as e:
+            if not (self.skip_bad_lines and e.reason == "gzip cut short"):
+                raise
+            self.stats.skipped["gzip cut short"] += 1
 
     def _bad(self, lineno, what, reason):
         if not self.skip_bad_lines:

@@ -1,0 +1,38 @@
+"""The same log, config and seed give bit-identical outputs whatever the number of threads."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import shared_log
+
+
+def _run(log, out, threads, extra=()):
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+    cmd = [sys.executable, "-m", "rbpf", "run", *([log] if log else []), "--out", str(out), "--particles", "10",
+           "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "3", *extra]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def _same(a, b):
+    for f in ("trajectory.txt", "map.npy", "map.pgm"):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+def test_threads_do_not_change_the_result_sample(tmp_path):
+    _same(_run(None, tmp_path / "t1", 1), _run(None, tmp_path / "t2", 2))
+
+
+def test_threads_do_not_change_the_result_intel_prefix(tmp_path):
+    src = shared_log("intel", "intel.clf")
+    head = tmp_path / "intel_head.clf"
+    with open(src) as f, open(head, "w") as g:
+        for k, line in enumerate(f):
+            if k >= 4000:
+                break
+            g.write(line)
+    _same(_run(str(head), tmp_path / "t1", 1), _run(str(head), tmp_path / "t2", 2))
