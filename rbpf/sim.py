@@ -44,10 +44,11 @@ class SimConfig:
     mount: tuple = (0.0, 0.0, 0.0)      # laser in the robot frame
     delta: float = 0.05
     t0: float = 1000.0
+    offset: tuple = (0.0, 0.0)           # shift of the whole world (walls at whole metres lie on cell edges)
 
 
-def world_segments() -> np.ndarray:
-    """A ring corridor round a central block with pillars and wall stubs (metres)."""
+def world_segments(offset=(0.0, 0.0)) -> np.ndarray:
+    """A ring corridor round a central block with pillars and wall stubs (metres), shifted by ``offset``."""
     segs = []
 
     def box(x0, y0, x1, y1):
@@ -66,7 +67,8 @@ def world_segments() -> np.ndarray:
     for x in (8.0, 12.0, 16.0):                # niches in the central block
         segs.append((x, 5.0, x, 4.4))
         segs.append((x + 1.0, 11.0, x + 1.0, 11.6))
-    return np.round(np.array(segs, dtype=np.float64), 3)   # exactly what walls.txt holds
+    segs = np.array(segs, dtype=np.float64) + np.array([offset[0], offset[1], offset[0], offset[1]])
+    return np.round(segs, 4)   # exactly what walls.txt holds
 
 
 def raycast(segs: np.ndarray, ox: float, oy: float, dirs: np.ndarray, max_range: float) -> np.ndarray:
@@ -89,9 +91,10 @@ def raycast(segs: np.ndarray, ox: float, oy: float, dirs: np.ndarray, max_range:
 
 def _path(cfg: SimConfig):
     """True poses at the odometry rate: drive round the ring, turning in place at the corners."""
-    wps = [(3.0, 2.5), (21.0, 2.5), (21.0, 13.5), (3.0, 13.5)]
+    ox, oy = cfg.offset
+    wps = [(3.0 + ox, 2.5 + oy), (21.0 + ox, 2.5 + oy), (21.0 + ox, 13.5 + oy), (3.0 + ox, 13.5 + oy)]
     dt = 1.0 / cfg.odom_hz
-    x, y, th = 3.0, 2.5, 0.0
+    x, y, th = wps[0][0], wps[0][1], 0.0
     poses = [(x, y, th)]
     seq = []
     for _ in range(cfg.loops):
@@ -132,7 +135,7 @@ def _compose(a, d):
 def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> dict:
     rng = np.random.default_rng(cfg.seed)
     os.makedirs(out_dir, exist_ok=True)
-    segs = world_segments()
+    segs = world_segments(cfg.offset)
     truth = _path(cfg)
     # odometry: integrate the true increments with drift and noise
     odom = np.empty_like(truth)
@@ -207,7 +210,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
         for i, j in pairs:
             d = _rel(gt[i], gt[j])
             f.write(f"{stamps[i]} {stamps[j]} {d[0]:.6f} {d[1]:.6f} 0.000000 0.000000 0.000000 {d[2]:.6f}\n")
-    np.savetxt(os.path.join(out_dir, "walls.txt"), segs, fmt="%.3f")
+    np.savetxt(os.path.join(out_dir, "walls.txt"), segs, fmt="%.4f")
     _write_truth_map(out_dir, segs, cfg.delta)
     np.save(os.path.join(out_dir, "observed_walls.npy"), np.array(sorted(observed), dtype=np.int64))
     return {"log": log_path, "scans": m, "relations": len(pairs), "delta": cfg.delta}

@@ -34,11 +34,13 @@ def logodds_update_ref(l_prev, hit, l_occ, l_free, l_0, l_min, l_max):
 
 
 def integrate_ref(cells, pose, mount, ranges, angles, res, model):
-    """Integrate one scan into ``cells`` (a dict (i, j) -> [lo, hits, visits, sx, sy]) beam by beam."""
+    """Integrate one scan into ``cells`` (a dict (i, j) -> [lo, hits, visits, sx, sy]) beam by beam; the end
+    cells of the scan's hits are not cleared by its other beams."""
     x, y, t = pose
     lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
     ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
     lt = t + mount[2]
+    rays = []
     for r, a in zip(ranges, angles):
         r = float(r)
         if not (r > 0) or math.isinf(r) or math.isnan(r):
@@ -47,9 +49,13 @@ def integrate_ref(cells, pose, mount, ranges, angles, res, model):
         length = r if hit else model.max_urange
         ex = lx + length * math.cos(lt + a)
         ey = ly + length * math.sin(lt + a)
-        path = ray_cells_ref(lx / res, ly / res, ex / res, ey / res)
+        rays.append((hit, ex, ey, ray_cells_ref(lx / res, ly / res, ex / res, ey / res)))
+    hit_cells = {path[-1] for hit, _, _, path in rays if hit}
+    for hit, ex, ey, path in rays:
         free = path[:-1] if hit else path
         for c in free:
+            if c in hit_cells:
+                continue
             v = cells.setdefault(c, [model.l_0, 0.0, 0.0, 0.0, 0.0])
             v[0] = logodds_update_ref(v[0], False, model.l_occ, model.l_free, model.l_0, model.l_min, model.l_max)
             v[2] += 1
