@@ -67,6 +67,11 @@ def cmd_run(args) -> int:
     with interruptible() as stop:
         m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop).run()
     _report_skipped(m)
+    for j in m.get("odometry_jumps", []):
+        print(f"warning: odometry jumped {j['metres']:.1f} m at {m['log']}:{j['line']} (scan {j['stamp']}); "
+              f"the jump was cut out and the filter re-localised", file=sys.stderr)
+    if m.get("depletion_warning"):
+        print(f"warning: {m['depletion_warning']}", file=sys.stderr)
     if m.get("interrupted"):
         print(f"run: interrupted by {m['interrupted']} after {m['scans']} scans; trajectory, map and metrics "
               f"so far written to {args.out}", file=sys.stderr)

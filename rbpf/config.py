@@ -64,6 +64,7 @@ class Config:
     lMax: float = 3.5
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
     odomSource: str = "auto"            # "auto": ODOM lines where the log has them; "line": the laser lines' own
+    odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
 
     def __post_init__(self):
@@ -80,6 +81,7 @@ class Config:
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
+            ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),

@@ -145,6 +145,63 @@ def interruptible():
     return ctx()
 
 
+class OdometryJumps:
+    """Cuts odometry jumps out of the stream: a step longer than ``odomJump`` metres between consecutive scans
+    is taken as a glitch, not motion. The odometry after it is re-based so that it continues from the pose
+    before the jump, the filter re-localises by scan matching, and the jump is reported."""
+
+    def __init__(self, limit: float):
+        self.limit = float(limit)
+        self.prev_raw = None
+        self.fix = np.zeros(3)          # corrected = fix (+) raw
+        self.jumps = []
+
+    @staticmethod
+    def _compose(a, b):
+        c, s = np.cos(a[2]), np.sin(a[2])
+        return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
+                         (a[2] + b[2] + np.pi) % (2 * np.pi) - np.pi])
+
+    @staticmethod
+    def _inverse(a):
+        c, s = np.cos(a[2]), np.sin(a[2])
+        return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]])
+
+    def __call__(self, scan, k):
+        import dataclasses
+
+        raw = np.asarray(scan.odom, dtype=np.float64)
+        if self.limit > 0 and self.prev_raw is not None:
+            step = float(np.hypot(*(raw[:2] - self.prev_raw[:2])))
+            if step > self.limit:
+                before = self._compose(self.fix, self.prev_raw)
+                self.fix = self._compose(before, self._inverse(raw))
+                self.jumps.append({"scan": k, "stamp": scan.stamp_str, "line": scan.line, "metres": step})
+        self.prev_raw = raw
+        if not self.fix.any():
+            return scan
+        return dataclasses.replace(scan, odom=self._compose(self.fix, raw))
+
+
+def longest_run(values, target) -> tuple:
+    """(length, start index) of the longest run of ``target`` in ``values``."""
+    best, start, run, s0 = 0, 0, 0, 0
+    for i, v in enumerate(values):
+        if v == target:
+            if run == 0:
+                s0 = i
+            run += 1
+            if run > best:
+                best, start = run, s0
+        else:
+            run = 0
+    return best, start
+
+
+DEPLETION_DEPTH = 10     # distinct ancestors counted this many updates back
+DEPLETION_WARN = 50      # warn when they stay at one for this many updates
+
+
 class Gate:
     """GMapping's update gating: integrate a scan when the odometry has travelled linearUpdate metres or
     turned angularUpdate radians since the last update, or temporalUpdate seconds passed (when > 0)."""
@@ -234,9 +291,10 @@ class RunJob:
         model = sensor_model(cfg)
         pf = ParticleFilter(cfg, model, rng)
         gate = Gate(cfg)
+        jumps = OdometryJumps(cfg.odomJump)
         reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
         bar = Progress("run", self.progress)
-        stamps, odom, neffs, scores = [], [], [], []
+        stamps, odom, neffs, scores, ancestors = [], [], [], [], []
         t_read = 0.0
         t = time.perf_counter()
         self.interrupted = None
@@ -244,8 +302,10 @@ class RunJob:
             t_read += time.perf_counter() - t
             if self.stop:
                 break
+            scan = jumps(scan, k)
             if gate(scan):
                 info = pf.update(scan, k)
+                ancestors.append(pf.tree.distinct_ancestors(pf.nodes, DEPLETION_DEPTH))
                 neffs.append(info["neff"])
                 scores.append(float(np.mean(info["score"])))
                 if self.viz is not None:
@@ -260,7 +320,7 @@ class RunJob:
         bar.close()
         pf.times["read"] = t_read
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
-                "scores": np.array(scores), "stats": reader.stats}
+                "scores": np.array(scores), "stats": reader.stats, "ancestors": ancestors, "jumps": jumps.jumps}
 
     def _write(self, st) -> dict:
         from rbpf.grid import GridSet
@@ -293,7 +353,19 @@ class RunJob:
         pf.times["final_map"] = time.perf_counter() - t0
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
         ne = st["neff"]
+        anc = st["ancestors"]
+        run, start = longest_run(anc, 1)
+        depletion = None
+        if run >= DEPLETION_WARN:
+            depletion = (f"particle depletion: all particles descended from one ancestor {DEPLETION_DEPTH} updates "
+                         f"back for {run} consecutive updates (from update {start}); more particles or a higher "
+                         f"ogain keep more hypotheses")
         return {
+            "ancestors": {"depth": DEPLETION_DEPTH, "mean": float(np.mean(anc)) if anc else 0.0,
+                          "min": int(min(anc)) if anc else 0, "updates_with_one": int(sum(a == 1 for a in anc)),
+                          "longest_run_of_one": run},
+            "depletion_warning": depletion,
+            "odometry_jumps": st["jumps"],
             "log": self.log, "scans": len(st["stamps"]), "updates": pf.updates, "resamplings": pf.resamplings,
             "particles": pf.n, "best_particle": best,
             "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},

@@ -82,3 +82,36 @@ def test_sigterm_leaves_the_outputs_so_far(tmp_path):
     assert m["interrupted"] == "SIGTERM" and len(lines) == m["scans"] > 0
     assert (out / "map.pgm").exists()
     assert not [f for f in os.listdir(out) if f.endswith(".tmp")]
+
+
+def test_odometry_jump_is_cut_out(sim_drift, tmp_path):
+    # shift all odometry after the middle of the log by 5 m: a glitch, not motion
+    src = (sim_drift / "sim.clf").read_text().splitlines(keepends=True)
+    mid = len(src) // 2
+    out_lines = []
+    for k, line in enumerate(src):
+        tok = line.split()
+        if k > mid and tok and tok[0] == "ODOM":
+            tok[1] = f"{float(tok[1]) + 5.0:.6f}"
+            line = " ".join(tok) + "\n"
+        elif k > mid and tok and tok[0] == "FLASER":
+            n = int(tok[1])
+            for i in (n + 2, n + 5):                       # laser x and odometry x
+                tok[i] = f"{float(tok[i]) + 5.0:.6f}"
+            line = " ".join(tok) + "\n"
+        out_lines.append(line)
+    log = tmp_path / "jump.clf"
+    log.write_text("".join(out_lines))
+    out = tmp_path / "run"
+    assert main(["run", str(log), "--out", str(out), "--particles", "20", "--linearUpdate", "0.5",
+                 "--angularUpdate", "0.5", "--seed", "7"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert len(m["odometry_jumps"]) == 1 and abs(m["odometry_jumps"][0]["metres"] - 5.0) < 0.5
+    est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["trans_mean"] < 2 * 0.05          # as good as without the jump: within two cells
+
+
+def test_depletion_is_reported(run_drift):
+    m = json.loads((run_drift / "metrics.json").read_text())
+    a = m["ancestors"]
+    assert a["depth"] == 10 and 1 <= a["min"] <= a["mean"] <= 20
