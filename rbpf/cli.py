@@ -11,6 +11,10 @@ import sys
 from rbpf.errors import RbpfError
 
 
+class UsageError(RbpfError):
+    pass
+
+
 def _config_options(p: argparse.ArgumentParser) -> None:
     from rbpf.config import Config
 
@@ -63,9 +67,16 @@ def cmd_run(args) -> int:
 
     from rbpf.pipeline import interruptible
 
+    if args.resume:
+        if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
+            raise UsageError("--resume DIR continues in DIR; do not give another --out")
+        args.out = args.resume
+    elif not args.out:
+        raise UsageError("--out DIR is required (or --resume DIR)")
     cfg = _config_from(args)
     with interruptible() as stop:
-        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop).run()
+        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop,
+                   checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).run()
     _report_skipped(m)
     for j in m.get("odometry_jumps", []):
         print(f"warning: odometry jumped {j['metres']:.1f} m at {m['log']}:{j['line']} (scan {j['stamp']}); "
@@ -124,7 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("run", help="SLAM: the particle filter on a log -> corrected trajectory and map")
     _common_log(s)
-    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--out", metavar="DIR", help="output folder")
+    s.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="save the filter state every N updates (Ctrl-C / SIGTERM always save one)")
+    s.add_argument("--resume", metavar="DIR", help="continue the run whose checkpoint is in DIR (same log, config, seed)")
     _config_options(s)
     s.set_defaults(func=cmd_run)
 

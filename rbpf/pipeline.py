@@ -257,8 +257,25 @@ class RunJob:
     """``rbpf run``: the particle filter over a log; writes the corrected trajectory and map."""
 
     def __init__(self, log, out_dir, cfg: Config, skip_bad_lines=False, progress: bool | None = None,
-                 visualizer=None, stop=None):
+                 visualizer=None, stop=None, checkpoint_every: int = 0, resume: bool = False):
         self.stop = stop if stop is not None else StopFlag()
+        self.checkpoint_every = int(checkpoint_every)
+        self.resume = None
+        if resume:
+            from rbpf import checkpoint
+            from rbpf.config import Config as _C
+
+            meta, data, cfg_toml = checkpoint.load(out_dir)
+            import tempfile
+
+            with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+                f.write(cfg_toml)
+            try:
+                cfg = _C.load(f.name)
+            finally:
+                os.unlink(f.name)
+            log = meta["log"]
+            self.resume = (meta, data)
         self.log = resolve_log(log)
         self.out_dir = out_dir
         self.cfg = cfg
@@ -290,11 +307,23 @@ class RunJob:
         rng = np.random.default_rng(cfg.seed)
         model = sensor_model(cfg)
         pf = ParticleFilter(cfg, model, rng)
+        start = 0
+        history = {"neff": [], "scores": [], "ancestors": []}
+        if self.resume is not None:
+            from rbpf import checkpoint
+
+            meta, data = self.resume
+            checkpoint.restore(pf, meta, data)
+            start = meta["next_scan"]
+            history = {"neff": list(data["neff"]), "scores": list(data["scores"]),
+                       "ancestors": [int(a) for a in data["ancestors"]]}
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
         reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
         bar = Progress("run", self.progress)
-        stamps, odom, neffs, scores, ancestors = [], [], [], [], []
+        stamps, odom = [], []
+        neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
+        last_k = start - 1
         t_read = 0.0
         t = time.perf_counter()
         self.interrupted = None
@@ -303,7 +332,13 @@ class RunJob:
             if self.stop:
                 break
             scan = jumps(scan, k)
-            if gate(scan):
+            due = gate(scan)
+            if k < start:                       # resuming: replay the deterministic checks, no filtering
+                stamps.append(scan.stamp_str)
+                odom.append(scan.odom)
+                continue
+            last_k = k
+            if due:
                 info = pf.update(scan, k)
                 ancestors.append(pf.tree.distinct_ancestors(pf.nodes, DEPLETION_DEPTH))
                 neffs.append(info["neff"])
@@ -311,16 +346,28 @@ class RunJob:
                 if self.viz is not None:
                     self.viz.update(pf, scan, k, info)
                 bar.update(k + 1, updates=pf.updates, neff=info["neff"])
+                if self.checkpoint_every > 0 and pf.updates % self.checkpoint_every == 0:
+                    self._checkpoint(pf, k + 1, history)
             stamps.append(scan.stamp_str)
             odom.append(scan.odom)
             t = time.perf_counter()
         if self.stop:
-            # keep what was computed: the outputs are written for the scans processed so far
+            # keep what was computed: the outputs are written for the scans processed so far, and a
+            # checkpoint to go on from with --resume
             self.interrupted = self.stop.signal_name
+            if pf.updates:
+                self._checkpoint(pf, last_k + 1, history)
         bar.close()
         pf.times["read"] = t_read
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
                 "scores": np.array(scores), "stats": reader.stats, "ancestors": ancestors, "jumps": jumps.jumps}
+
+    def _checkpoint(self, pf, next_scan, history):
+        from rbpf import checkpoint
+
+        t0 = time.perf_counter()
+        checkpoint.save(self.out_dir, pf, next_scan, history, self.cfg.to_toml(), self.log)
+        pf.times["checkpoints"] = pf.times.get("checkpoints", 0.0) + time.perf_counter() - t0
 
     def _write(self, st) -> dict:
         from rbpf.grid import GridSet

@@ -36,3 +36,24 @@ def test_threads_do_not_change_the_result_intel_prefix(tmp_path):
                 break
             g.write(line)
     _same(_run(str(head), tmp_path / "t1", 1), _run(str(head), tmp_path / "t2", 2))
+
+
+def test_resume_equals_uninterrupted_intel_prefix(tmp_path):
+    from rbpf.cli import main
+    from rbpf.config import Config
+    from rbpf.pipeline import RunJob
+    from test_filter import _StopAt
+
+    src = shared_log("intel", "intel.clf")
+    head = tmp_path / "intel_head.clf"
+    with open(src) as f, open(head, "w") as g:
+        for k, line in enumerate(f):
+            if k >= 4000:
+                break
+            g.write(line)
+    cfg = Config(particles=10, linearUpdate=0.5, angularUpdate=0.5, seed=2)
+    full, part = tmp_path / "full", tmp_path / "part"
+    RunJob(str(head), full, cfg, progress=False).run()
+    RunJob(str(head), part, cfg, progress=False, stop=_StopAt(700), checkpoint_every=25).run()
+    assert main(["run", "--resume", str(part)]) == 0
+    assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()

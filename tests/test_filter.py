@@ -115,3 +115,34 @@ def test_depletion_is_reported(run_drift):
     m = json.loads((run_drift / "metrics.json").read_text())
     a = m["ancestors"]
     assert a["depth"] == 10 and 1 <= a["min"] <= a["mean"] <= 20
+
+
+class _StopAt:
+    """A stop flag that trips at a given scan (as Ctrl-C would)."""
+
+    def __init__(self, at):
+        self.at, self.n, self.signal_name = at, 0, None
+
+    def __bool__(self):
+        self.n += 1
+        if self.n > self.at:
+            self.signal_name = "SIGINT"
+        return self.signal_name is not None
+
+
+def test_resume_equals_uninterrupted(sim_drift, tmp_path):
+    from rbpf.config import Config
+    from rbpf.pipeline import RunJob
+
+    cfg = Config(particles=12, linearUpdate=0.5, angularUpdate=0.5, seed=5)
+    full = tmp_path / "full"
+    RunJob(str(sim_drift / "sim.clf"), full, cfg, progress=False).run()
+    part = tmp_path / "part"
+    m = RunJob(str(sim_drift / "sim.clf"), part, cfg, progress=False, stop=_StopAt(300),
+               checkpoint_every=7).run()
+    assert m["interrupted"] == "SIGINT" and (part / "checkpoint.npz").exists()
+    assert len((part / "trajectory.txt").read_text().splitlines()) == 300
+    # the CLI, resuming
+    assert main(["run", "--resume", str(part)]) == 0
+    assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
+    assert (part / "map.npy").read_bytes() == (full / "map.npy").read_bytes()
