@@ -40,3 +40,16 @@ def test_bad_option_value(tmp_path, capsys):
 def test_missing_log(tmp_path, capsys):
     assert main(["map", str(tmp_path / "none.clf"), "--out", str(tmp_path / "o")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    assert main(["map", "--out", str(f / "sub")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot create the output folder" in err[0]
+
+
+def test_resume_without_checkpoint(tmp_path, capsys):
+    assert main(["run", "--resume", str(tmp_path)]) == 2
+    assert "no checkpoint to resume from" in capsys.readouterr().err
