@@ -65,6 +65,7 @@ class Config:
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
     odomSource: str = "auto"            # "auto": ODOM lines where the log has them; "line": the laser lines' own
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
+    refineScans: bool = False           # match every scan against the final map from its composed pose
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
 
     def __post_init__(self):
@@ -148,6 +149,12 @@ class Config:
 def _coerce(f, v, source):
     t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     try:
+        if t.startswith("bool"):
+            if isinstance(v, bool):
+                return v
+            if isinstance(v, str) and v.lower() in ("true", "1", "yes", "on", "false", "0", "no", "off"):
+                return v.lower() in ("true", "1", "yes", "on")
+            raise ValueError
         if t.startswith("int"):
             if isinstance(v, float) and not v.is_integer():
                 raise ValueError

@@ -253,6 +253,49 @@ def compose_trajectory(update_scans, update_poses, odom):
     return out
 
 
+def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
+    """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
+    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose."""
+    from rbpf.refine import refine_batch
+    from scanmatch.score import used_beams
+
+    out = traj.copy()
+    nb_max = 0
+    rows = []
+
+    def flush(rows):
+        if not rows:
+            return
+        n = max(r[1][0].size for r in rows)
+        S = len(rows)
+        B = np.zeros((4, S, max(n, 1)))
+        counts = np.zeros(S, dtype=np.int64)
+        mounts = np.zeros((S, 3))
+        idx = np.array([r[0] for r in rows], dtype=np.int64)
+        for q, (k, arrs, mount) in enumerate(rows):
+            m = arrs[0].size
+            counts[q] = m
+            for c in range(4):
+                B[c, q, :m] = arrs[c]
+            mounts[q] = mount
+        new = refine_batch(grids.pool, grids.tables[0], grids.tox, grids.toy, grids.tile_shift, grids.resolution,
+                           np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts, cfg.kernelSize,
+                           cfg.fullnessThreshold, cfg.sigma, cfg.lsigma, cfg.lstep, cfg.astep, cfg.iterations,
+                           cfg.minimumScore)
+        out[idx] = new
+
+    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, odom_source=cfg.odomSource)):
+        if k >= out.shape[0]:
+            break
+        rows.append((k, used_beams(scan.ranges, scan.angles, model.max_range, model.max_urange, cfg.lskip,
+                                   cfg.delta), np.asarray(scan.laser_pose, dtype=np.float64)))
+        if len(rows) >= batch:
+            flush(rows)
+            rows = []
+    flush(rows)
+    return out
+
+
 class RunJob:
     """``rbpf run``: the particle filter over a log; writes the corrected trajectory and map."""
 
@@ -395,9 +438,14 @@ class RunJob:
             p = pose_of.get(k)
             if p is not None:
                 integrate_scan(grids, which, p[None], scan.laser_pose, scan.ranges, scan.angles, model)
+        pf.times["final_map"] = time.perf_counter() - t0
+        if cfg.refineScans:
+            t1 = time.perf_counter()
+            traj = refine_trajectory(grids, self.log, traj, cfg, model, self.skip_bad_lines)
+            write_trajectory(self.out_dir, st["stamps"], traj)
+            pf.times["refine"] = time.perf_counter() - t1
         prob, origin = dense_map(grids, 0, cfg.mapModel)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
-        pf.times["final_map"] = time.perf_counter() - t0
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
         ne = st["neff"]
         anc = st["ancestors"]

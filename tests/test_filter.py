@@ -146,3 +146,16 @@ def test_resume_equals_uninterrupted(sim_drift, tmp_path):
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
     assert (part / "map.npy").read_bytes() == (full / "map.npy").read_bytes()
+
+
+def test_refine_scans_matches_every_scan_against_the_final_map(sim_drift, run_drift, tmp_path):
+    out = tmp_path / "refined"
+    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--refineScans", "true"]) == 0
+    plain = evaluate_files(run_drift / "trajectory.txt", sim_drift / "relations.txt")
+    refined = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+    assert refined["coverage"] == 1.0
+    assert refined["rot_mean"] < plain["rot_mean"]
+    assert refined["trans_mean"] < plain["trans_mean"]
+    # the map is the same (refinement moves only the trajectory)
+    assert (out / "map.npy").read_bytes() == (run_drift / "map.npy").read_bytes()
