@@ -18,6 +18,18 @@ def _run(log, out, threads, extra=()):
     return out
 
 
+def _intel_head(tmp_path, lines=4000):
+    """The first ``lines`` lines of intel.clf (skips the test when the public logs are absent)."""
+    src = shared_log("intel", "intel.clf")
+    head = tmp_path / "intel_head.clf"
+    with open(src) as f, open(head, "w") as g:
+        for k, line in enumerate(f):
+            if k >= lines:
+                break
+            g.write(line)
+    return head
+
+
 def _same(a, b):
     for f in ("trajectory.txt", "map.npy", "map.pgm"):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
@@ -28,13 +40,7 @@ def test_threads_do_not_change_the_result_sample(tmp_path):
 
 
 def test_threads_do_not_change_the_result_intel_prefix(tmp_path):
-    src = shared_log("intel", "intel.clf")
-    head = tmp_path / "intel_head.clf"
-    with open(src) as f, open(head, "w") as g:
-        for k, line in enumerate(f):
-            if k >= 4000:
-                break
-            g.write(line)
+    head = _intel_head(tmp_path)
     _same(_run(str(head), tmp_path / "t1", 1), _run(str(head), tmp_path / "t2", 2))
 
 
@@ -44,13 +50,7 @@ def test_resume_equals_uninterrupted_intel_prefix(tmp_path):
     from rbpf.pipeline import RunJob
     from test_filter import _StopAt
 
-    src = shared_log("intel", "intel.clf")
-    head = tmp_path / "intel_head.clf"
-    with open(src) as f, open(head, "w") as g:
-        for k, line in enumerate(f):
-            if k >= 4000:
-                break
-            g.write(line)
+    head = _intel_head(tmp_path)
     cfg = Config(particles=10, linearUpdate=0.5, angularUpdate=0.5, seed=2)
     full, part = tmp_path / "full", tmp_path / "part"
     RunJob(str(head), full, cfg, progress=False).run()
