@@ -15,6 +15,7 @@ import numpy as np
 
 from rbpf.errors import InputError
 from rbpf.outputs import read_trajectory, text_rows
+from rbpf.poses import relative
 
 
 def _key(s: str) -> str:
@@ -36,12 +37,6 @@ def read_relations(path):
     if not rows:
         raise InputError(f"{path}: no relations")
     return rows
-
-
-def relative(a, b):
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
 
 
 def evaluate(stamps, poses, relations) -> dict:

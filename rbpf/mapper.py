@@ -84,6 +84,13 @@ def beam_ends(poses, mount, ranges, angles, max_range, max_urange):
 
 
 @njit(cache=True, inline="always")
+def _observe(pool, t, a, b, dl, l_min, l_max):
+    """One inverse-sensor-model update of cell (a, b) of tile t: log-odds += dl, clamped; one more visit."""
+    pool[t, a, b, LO] = min(max(pool[t, a, b, LO] + dl, l_min), l_max)
+    pool[t, a, b, VISITS] += 1.0
+
+
+@njit(cache=True, inline="always")
 def _key(i, j):
     return (i << 32) ^ (j & 0xFFFFFFFF)
 
@@ -151,17 +158,12 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, l
                 j = bj[c]
                 if _set_has(keys, used, _key(i, j)):
                     continue
-                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                v = pool[t, j & m, i & m, LO] + d_free
-                pool[t, j & m, i & m, LO] = min(max(v, l_min), l_max)
-                pool[t, j & m, i & m, VISITS] += 1.0
+                _observe(pool, tables[k, (j >> shift) - toy, (i >> shift) - tox], j & m, i & m, d_free, l_min, l_max)
             if hit[b]:
                 i = bi[n - 1]
                 j = bj[n - 1]
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                v = pool[t, j & m, i & m, LO] + d_occ
-                pool[t, j & m, i & m, LO] = min(max(v, l_min), l_max)
-                pool[t, j & m, i & m, VISITS] += 1.0
+                _observe(pool, t, j & m, i & m, d_occ, l_min, l_max)
                 pool[t, j & m, i & m, HITS] += 1.0
                 pool[t, j & m, i & m, SX] += x1 - i * res
                 pool[t, j & m, i & m, SY] += y1 - j * res

@@ -10,6 +10,7 @@ import numpy as np
 from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.logs import open_log, range_limits
+from rbpf.poses import compose, inverse
 
 
 def sample_log_path() -> str:
@@ -156,17 +157,6 @@ class OdometryJumps:
         self.fix = np.zeros(3)          # corrected = fix (+) raw
         self.jumps = []
 
-    @staticmethod
-    def _compose(a, b):
-        c, s = np.cos(a[2]), np.sin(a[2])
-        return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-                         (a[2] + b[2] + np.pi) % (2 * np.pi) - np.pi])
-
-    @staticmethod
-    def _inverse(a):
-        c, s = np.cos(a[2]), np.sin(a[2])
-        return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]])
-
     def __call__(self, scan, k):
         import dataclasses
 
@@ -174,13 +164,13 @@ class OdometryJumps:
         if self.limit > 0 and self.prev_raw is not None:
             step = float(np.hypot(*(raw[:2] - self.prev_raw[:2])))
             if step > self.limit:
-                before = self._compose(self.fix, self.prev_raw)
-                self.fix = self._compose(before, self._inverse(raw))
+                before = compose(self.fix, self.prev_raw)
+                self.fix = compose(before, inverse(raw))
                 self.jumps.append({"scan": k, "stamp": scan.stamp_str, "line": scan.line, "metres": step})
         self.prev_raw = raw
         if not self.fix.any():
             return scan
-        return dataclasses.replace(scan, odom=self._compose(self.fix, raw))
+        return dataclasses.replace(scan, odom=compose(self.fix, raw))
 
 
 def longest_run(values, target) -> tuple:
@@ -214,7 +204,7 @@ class Gate:
         self.t_last = None
 
     def __call__(self, scan) -> bool:
-        from rbpf.logs.carmen import wrap
+        from rbpf.poses import wrap
 
         if self.prev is None:
             self.prev = scan.odom
@@ -234,7 +224,7 @@ class Gate:
 
 def compose_trajectory(update_scans, update_poses, odom):
     """A pose for every scan: the pose at the last update composed with the odometry increment since."""
-    from rbpf.logs.carmen import wrap
+    from rbpf.poses import wrap
 
     n = odom.shape[0]
     out = np.empty((n, 3))
@@ -260,7 +250,6 @@ def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch:
     from scanmatch.score import used_beams
 
     out = traj.copy()
-    nb_max = 0
     rows = []
 
     def flush(rows):

@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 from numba import njit, prange
 
 from rbpf.filter import NULL_LIKELIHOOD

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rbpf.poses import compose, relative
+
 NO_RETURN = 81.91
 
 
@@ -117,21 +119,6 @@ def _path(cfg: SimConfig):
     return np.array(poses)
 
 
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def _rel(a, b):
-    c, s = np.cos(a[2]), np.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(b[2] - a[2])])
-
-
-def _compose(a, d):
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], _wrap(a[2] + d[2])])
-
-
 def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> dict:
     rng = np.random.default_rng(cfg.seed)
     os.makedirs(out_dir, exist_ok=True)
@@ -141,7 +128,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
     odom = np.empty_like(truth)
     odom[0] = truth[0]
     for k in range(1, len(truth)):
-        d = _rel(truth[k - 1], truth[k])
+        d = relative(truth[k - 1], truth[k])
         trans = math.hypot(d[0], d[1])
         if cfg.odom_noise:
             d = d.copy()
@@ -149,7 +136,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             d[1] = d[1] + rng.normal(0, cfg.trans_sigma * math.sqrt(max(trans, 1e-9)) * 0.1)
             d[2] = (d[2] * cfg.rot_scale + cfg.rot_bias * trans
                     + rng.normal(0, cfg.rot_sigma * math.sqrt(abs(d[2]) + 1e-12) * 0.3 + 0.002 * trans))
-        odom[k] = _compose(odom[k - 1], d)
+        odom[k] = compose(odom[k - 1], d)
     dt = 1.0 / cfg.odom_hz
     every = int(round(cfg.odom_hz / cfg.scan_hz))
     n = cfg.beams
@@ -173,7 +160,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             f.write(f"ODOM {odom[k,0]:.6f} {odom[k,1]:.6f} {odom[k,2]:.6f} 0 0 0 {t:.6f} sim {t - cfg.t0:.6f}\n")
             if k % every != every // 2:
                 continue
-            lp = _compose(truth[k], mount)
+            lp = compose(truth[k], mount)
             dirs = np.stack([np.cos(lp[2] + angles), np.sin(lp[2] + angles)], axis=1)
             r_true = raycast(segs, lp[0], lp[1], dirs, cfg.max_range)
             hit = np.isfinite(r_true)
@@ -185,7 +172,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             r[~hit] = NO_RETURN
             r[rng.random(n) < cfg.dropout] = NO_RETURN
             ts = f"{t + 0.0005:.6f}"
-            lo = _compose(odom[k], mount)
+            lo = compose(odom[k], mount)
             rtxt = " ".join(f"{v:.3f}" for v in r)
             if is_flaser:
                 f.write(f"FLASER {n} {rtxt} {lo[0]:.6f} {lo[1]:.6f} {lo[2]:.6f} {odom[k,0]:.6f} {odom[k,1]:.6f} "
@@ -208,7 +195,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
         pairs.append((int(i), int(j)))
     with open(os.path.join(out_dir, "relations.txt"), "w") as f:
         for i, j in pairs:
-            d = _rel(gt[i], gt[j])
+            d = relative(gt[i], gt[j])
             f.write(f"{stamps[i]} {stamps[j]} {d[0]:.6f} {d[1]:.6f} 0.000000 0.000000 0.000000 {d[2]:.6f}\n")
     np.savetxt(os.path.join(out_dir, "walls.txt"), segs, fmt="%.4f")
     _write_truth_map(out_dir, segs, cfg.delta)

@@ -29,19 +29,6 @@ def tile_of(table, tox, toy, shift, i, j):
     return table[ty, tx]
 
 
-@njit(cache=True, inline="always")
-def occupancy(pool, table, tox, toy, shift, i, j):
-    """Counting-model occupancy hits / visits of cell (i, j); -1 for a cell never observed."""
-    t = tile_of(table, tox, toy, shift, i, j)
-    if t < 0:
-        return -1.0
-    m = (1 << shift) - 1
-    v = pool[t, j & m, i & m, VISITS]
-    if v <= 0.0:
-        return -1.0
-    return pool[t, j & m, i & m, HITS] / v
-
-
 def empty_pool(n_tiles: int, shift: int) -> np.ndarray:
     t = 1 << shift
     return np.zeros((n_tiles, t, t, NCH), dtype=np.float32)

@@ -33,20 +33,9 @@ import numpy as np
 
 from rbpf.errors import InputError, LogFormatError
 from rbpf.logs.scan import Scan
+from rbpf.poses import relative, wrap
 
 LASER_TYPES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
-
-
-def wrap(a: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def relative_pose(a, b):
-    """The pose of b in the frame of a (both (x, y, theta))."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return (c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2]))
 
 
 @dataclass
@@ -174,7 +163,7 @@ class CarmenReader:
         return self._angles(n, -0.5 * (n - 1) * step, step)
 
     def _mount(self, laser, robot, kind):
-        rel = relative_pose(robot, laser)
+        rel = relative(robot, laser)
         if abs(rel[0]) + abs(rel[1]) + abs(rel[2]) > 1e-4:
             return np.array(rel)
         key = "robot_rearlaser_offset" if kind == "RLASER" else "robot_frontlaser_offset"
