@@ -74,8 +74,9 @@ def cmd_run(args) -> int:
     elif not args.out:
         raise UsageError("--out DIR is required (or --resume DIR)")
     cfg = _config_from(args)
+    viz = _visualizer(args)
     with interruptible() as stop:
-        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop,
+        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop, visualizer=viz,
                    checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).run()
     _report_skipped(m)
     for j in m.get("odometry_jumps", []):
@@ -89,6 +90,52 @@ def cmd_run(args) -> int:
         return 143 if m["interrupted"] == "SIGTERM" else 130
     print(f"run: {m['scans']} scans, {m['updates']} updates, {m['resamplings']} resamplings, "
           f"{m['wall_s']:.1f} s -> {args.out}")
+    return 0
+
+
+def _check_rrd(path):
+    if path is None:
+        return None
+    parent = os.path.dirname(os.path.abspath(path)) or "."
+    if not os.path.isdir(parent):
+        raise UsageError(f"--rrd {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"--rrd {path}: folder {parent} is not writable")
+    if os.path.isdir(path):
+        raise UsageError(f"--rrd {path}: is a folder; give a file name such as run.rrd")
+    return path
+
+
+def _visualizer(args):
+    rrd = _check_rrd(args.rrd)
+    if not (args.rerun or rrd):
+        return None
+    for name in ("viz_top_k", "viz_map_every", "viz_map_px"):
+        if getattr(args, name) < (0 if name == "viz_top_k" else 1):
+            raise UsageError(f"--{name.replace('_', '-')} must be positive")
+    from rbpf.viz import RerunViz
+
+    return RerunViz(spawn=args.rerun, rrd=rrd, top_k=args.viz_top_k, map_every=args.viz_map_every,
+                    map_px=args.viz_map_px, recording_name=os.path.basename(args.log or "sample"))
+
+
+def cmd_compare(args) -> int:
+    from rbpf.compare import compare
+
+    cfg = _config_from(args)
+    rrd = _check_rrd(args.rrd)
+    r = compare(args.log, args.out, cfg, relations=args.relations, skip_bad_lines=args.skip_bad_lines,
+                rrd=rrd, spawn=args.rerun)
+    for name, f in r["maps"].items():
+        line = f"compare: {name:9s} "
+        if "eval" in f:
+            e = f["eval"]
+            line += f"{e['trans_mean']:.4f} m {e['rot_mean']:.3f} deg over {e['matched']} relations; "
+        q = f["map_quality"]
+        line += (f"map {f['map']['width']}x{f['map']['height']}, confident {q.get('confident_fraction', 0):.3f}, "
+                 f"entropy {q.get('mean_entropy_bits', 0):.3f} bits")
+        print(line)
+    print(f"compare: -> {r['picture']}, {os.path.join(args.out, 'compare.json')}")
     return 0
 
 
@@ -139,8 +186,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="save the filter state every N updates (Ctrl-C / SIGTERM always save one)")
     s.add_argument("--resume", metavar="DIR", help="continue the run whose checkpoint is in DIR (same log, config, seed)")
+    g = s.add_argument_group("watching the filter in Rerun")
+    g.add_argument("--rerun", action="store_true", help="spawn the Rerun viewer and stream the run to it")
+    g.add_argument("--rrd", metavar="FILE", help="save a Rerun recording to FILE (open it with: rerun FILE)")
+    g.add_argument("--viz-top-k", type=int, default=4, metavar="K", help="maps of the K best particles (4)")
+    g.add_argument("--viz-map-every", type=int, default=25, metavar="N", help="log the maps every N updates (25)")
+    g.add_argument("--viz-map-px", type=int, default=512, metavar="PX",
+                   help="longest side of a logged map image in pixels; larger maps are max-pooled (512)")
     _config_options(s)
     s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("compare", help="raw-odometry map vs corrected map: compare.png and compare.json")
+    _common_log(s)
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--relations", metavar="FILE",
+                   help="benchmark relations for the error of each trajectory (default: LOG's .relations beside it)")
+    s.add_argument("--rerun", action="store_true", help="show the maps side by side in the Rerun viewer")
+    s.add_argument("--rrd", metavar="FILE", help="save the side-by-side maps as a Rerun recording")
+    _config_options(s)
+    s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("map", help="mapping with known poses (raw odometry or a trajectory file)")
     _common_log(s)

@@ -80,10 +80,14 @@ class MapJob:
         bar = Progress("map", self.progress)
         which = np.zeros(1, dtype=np.int64)
         n = 0
+        self.stamps, self.odom = [], []
         for k, s in enumerate(reader):
             pose = s.odom if traj is None else traj.get(s.stamp_str)
             if pose is None:
                 continue
+            if traj is None:
+                self.stamps.append(s.stamp_str)
+                self.odom.append(s.odom)
             integrate_scan(grids, which, pose[None], s.laser_pose, s.ranges, s.angles, model)
             n += 1
             bar.update(k + 1)
@@ -94,10 +98,12 @@ class MapJob:
 
     def _write(self, grids, stats, n, wall):
         from rbpf.maps import dense_map, map_quality
-        from rbpf.outputs import write_json, write_map, write_text
+        from rbpf.outputs import write_json, write_map, write_text, write_trajectory
 
         prob, origin = dense_map(grids, 0, self.cfg.mapModel)
         info = write_map(self.out_dir, prob, origin, self.cfg.delta)
+        if self.stamps:                 # raw odometry: its trajectory too, for rbpf eval and rbpf compare
+            write_trajectory(self.out_dir, self.stamps, np.array(self.odom))
         write_text(os.path.join(self.out_dir, "config.toml"), self.cfg.to_toml())
         metrics = {"log": self.log, "poses": self.poses, "scans_integrated": n, "read": stats.as_dict(),
                    "map": info, "map_quality": map_quality(prob), "wall_s": wall,
@@ -313,6 +319,10 @@ class RunJob:
         self.cfg = cfg
         self.skip_bad_lines = skip_bad_lines
         self.progress = progress
+        if visualizer is None:
+            from rbpf.viz import NullViz
+
+            visualizer = NullViz()
         self.viz = visualizer
 
     def run(self) -> dict:
@@ -321,9 +331,12 @@ class RunJob:
         ensure_dir(self.out_dir)
         t0 = time.perf_counter()
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines)
-        state = self._filter()
-        t1 = time.perf_counter()
-        metrics = self._write(state)
+        try:
+            state = self._filter()
+            t1 = time.perf_counter()
+            metrics = self._write(state)
+        finally:
+            self.viz.close()
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["stages_s"]["outputs"] = time.perf_counter() - t1
         from rbpf.outputs import write_json
@@ -375,8 +388,10 @@ class RunJob:
                 ancestors.append(pf.tree.distinct_ancestors(pf.nodes, DEPLETION_DEPTH))
                 neffs.append(info["neff"])
                 scores.append(float(np.mean(info["score"])))
-                if self.viz is not None:
-                    self.viz.update(pf, scan, k, info)
+                info["ancestors"] = ancestors[-1]
+                t_viz = time.perf_counter()
+                self.viz.update(pf, scan, k, info)
+                pf.times["viz"] = pf.times.get("viz", 0.0) + time.perf_counter() - t_viz
                 bar.update(k + 1, updates=pf.updates, neff=info["neff"])
                 if self.checkpoint_every > 0 and pf.updates % self.checkpoint_every == 0:
                     self._checkpoint(pf, k + 1, history)
@@ -435,6 +450,7 @@ class RunJob:
             pf.times["refine"] = time.perf_counter() - t1
         prob, origin = dense_map(grids, 0, cfg.mapModel)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
+        self.viz.finish(pf, last, float(st["stamps"][last]), prob, origin, cfg.delta)
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
         ne = st["neff"]
         anc = st["ancestors"]

@@ -1,0 +1,288 @@
+"""Watching the filter in Rerun. The only module that imports ``rerun``.
+
+The run loop always talks to a visualiser; :class:`NullViz` does nothing, so the filter never asks whether a
+viewer is on. :class:`RerunViz` logs, on the ``scan`` (sequence: scan index in the log) and ``time`` (the log's
+timestamps) timelines (Rerun's own ``log_time`` is turned off, so a recording is reproducible):
+
+``world/map``               the best particle's map, an image placed in metres (the entity's Transform3D:
+                            translation = map origin, scale = metres per pixel), every ``map_every`` updates
+``world/particles``         every particle's pose, radius and colour by weight
+``world/best/path``         the best particle's path; ``world/best/pose`` its pose
+``world/odometry/path``     the raw odometry of the updates
+``world/scan``              the scan's end points at the best pose
+``world/ancestry/splits``   where each particle's path leaves the best particle's path
+``particles/<r>/map|path``  the maps and paths of the top-k particles by weight (r = rank 0..k-1)
+``stats/neff``, ``stats/resampled`` (a point at each resampling), ``stats/scan_match_score``,
+``stats/weights`` (bar chart), ``stats/ancestors`` (distinct ancestors ``depth`` updates back),
+``stats/common_ancestor_age`` (updates since the most recent common ancestor of all particles)
+
+Rerun's 2D views draw y downwards; ``world`` and each ``particles/<r>`` carry a static y flip so that maps
+appear as in map.png (x right, y up) while every entity below them is in metres, in the map frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+TIMELINE_SCAN = "scan"
+TIMELINE_TIME = "time"
+
+
+class NullViz:
+    """The visualiser when none is asked for."""
+
+    def update(self, pf, scan, k, info) -> None:
+        pass
+
+    def finish(self, pf, scan_index, stamp, prob=None, origin=None, resolution=None) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def downsample_max(prob: np.ndarray, factor: int) -> np.ndarray:
+    """Occupancy max over ``factor`` x ``factor`` blocks (walls survive), NaN only where a block is unobserved."""
+    if factor <= 1:
+        return prob
+    h, w = prob.shape
+    hh, ww = -(-h // factor) * factor, -(-w // factor) * factor
+    pad = np.full((hh, ww), np.nan, dtype=np.float32)
+    pad[:h, :w] = prob
+    blocks = pad.reshape(hh // factor, factor, ww // factor, factor)
+    with np.errstate(invalid="ignore"):
+        out = np.fmax.reduce(np.fmax.reduce(blocks, axis=3), axis=1)
+    return out.astype(np.float32)
+
+
+def map_png(prob: np.ndarray, max_px: int):
+    """(png bytes, factor, (height, width)) of a map, row 0 of the PNG = lowest y, downsampled so that its
+    longer side is at most ``max_px`` pixels."""
+    from rbpf.outputs import _png_bytes, map_image
+
+    factor = max(1, int(math.ceil(max(prob.shape) / float(max_px)))) if max_px > 0 else 1
+    small = downsample_max(prob, factor)
+    img = map_image(small)[::-1]           # map_image puts the top row first; here row 0 is the lowest y
+    img = np.ascontiguousarray(img)
+    return _png_bytes(img), factor, img.shape
+
+
+def weight_colours(w: np.ndarray) -> np.ndarray:
+    """RGB per particle: dark blue (lowest weight) to yellow (highest), relative to the current weights."""
+    w = np.asarray(w, dtype=np.float64)
+    span = w.max() - w.min()
+    t = (w - w.min()) / span if span > 0 else np.ones_like(w)
+    lo = np.array([40, 40, 160.0])
+    hi = np.array([250, 220, 30.0])
+    return (lo + t[:, None] * (hi - lo)).astype(np.uint8)
+
+
+def split_nodes(tree, leaves: np.ndarray, ref: int) -> np.ndarray:
+    """For each leaf, the node where its path joins the path to ``ref`` (all leaves are at the same depth)."""
+    a = np.asarray(leaves, dtype=np.int64).copy()
+    b = np.full(a.shape, int(ref), dtype=np.int64)
+    live = a != b
+    while live.any():
+        pa = tree.parent[a[live]]
+        pb = tree.parent[b[live]]
+        idx = np.nonzero(live)[0]
+        stop = (pa < 0) | (pb < 0)
+        a[idx[~stop]] = pa[~stop]
+        b[idx[~stop]] = pb[~stop]
+        live[idx[stop]] = False
+        live &= a != b
+    return a
+
+
+def common_ancestor_age(tree, leaves: np.ndarray) -> int:
+    """Generations back to the most recent common ancestor of all leaves (-1 when they have none)."""
+    k = np.unique(np.asarray(leaves, dtype=np.int64))
+    age = 0
+    while k.size > 1:
+        p = tree.parent[k]
+        if (p < 0).any():
+            return -1
+        k = np.unique(p)
+        age += 1
+    return age
+
+
+class RerunViz:
+    """Logs the filter to Rerun: a live viewer (``spawn``), a recording file (``rrd``), or both."""
+
+    def __init__(self, spawn: bool = False, rrd: str | None = None, top_k: int = 4, map_every: int = 25,
+                 map_px: int = 512, app_id: str = "rbpf", recording_name: str | None = None):
+        import rerun as rr
+
+        self.rr = rr
+        self.top_k = max(0, int(top_k))
+        self.map_every = max(1, int(map_every))
+        self.map_px = int(map_px)
+        self.rec = rr.RecordingStream(app_id)
+        self.rec.set_log_time_enabled(False)
+        self.rec.set_log_tick_enabled(False)
+        sinks = []
+        if spawn:
+            self.rec.spawn(connect=False)
+            sinks.append(rr.GrpcSink())
+        if rrd:
+            sinks.append(rr.FileSink(str(rrd)))
+        if sinks:
+            self.rec.set_sinks(*sinks)
+        if recording_name:
+            self.rec.send_recording_name(recording_name)
+        self.odom = []
+        self._blueprint_sent = False
+        self._updates = 0
+
+    # -- helpers -----------------------------------------------------------------------------------------
+    def _time(self, k, stamp):
+        self.rec.set_time(TIMELINE_SCAN, sequence=int(k))
+        self.rec.set_time(TIMELINE_TIME, timestamp=float(stamp))
+
+    def _static(self, n_top):
+        rr = self.rr
+        flip = rr.Transform3D(scale=[1.0, -1.0, 1.0])
+        self.rec.log("world", flip, static=True)
+        for r in range(n_top):
+            self.rec.log(f"particles/{r}", flip, static=True)
+        self.rec.log("stats/resampled", rr.SeriesPoints(markers="circle", marker_sizes=4.0), static=True)
+        self.rec.send_blueprint(self.blueprint(n_top))
+        self._blueprint_sent = True
+
+    def blueprint(self, n_top: int):
+        import rerun.blueprint as rrb
+
+        world = rrb.Spatial2DView(origin="/", contents="/world/**", name="world")
+        plots = rrb.Vertical(
+            rrb.TimeSeriesView(origin="/stats", contents=["/stats/neff", "/stats/resampled"], name="Neff"),
+            rrb.TimeSeriesView(origin="/stats", contents=["/stats/scan_match_score"], name="scan match score"),
+            rrb.TimeSeriesView(origin="/stats", contents=["/stats/ancestors", "/stats/common_ancestor_age"],
+                               name="ancestry"),
+            rrb.BarChartView(origin="/stats/weights", name="weights"),
+        )
+        tops = [rrb.Spatial2DView(origin="/", contents=f"/particles/{r}/**", name=f"particle rank {r}")
+                for r in range(n_top)]
+        cols = [world]
+        if tops:
+            cols.append(rrb.Grid(*tops, grid_columns=2))
+        cols.append(plots)
+        return rrb.Blueprint(rrb.Horizontal(*cols, column_shares=[3, 3, 2][:len(cols)]), collapse_panels=False)
+
+    def _log_map(self, path, prob, origin, resolution):
+        rr = self.rr
+        png, factor, _ = map_png(prob, self.map_px)
+        s = resolution * factor
+        self.rec.log(path, rr.EncodedImage(contents=png, media_type="image/png", draw_order=-10.0),
+                     rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[s, s, 1.0]))
+
+    def _path(self, tree, leaf):
+        _, poses = tree.path(int(leaf))
+        return poses[:, :2]
+
+    # -- the run loop ------------------------------------------------------------------------------------
+    def update(self, pf, scan, k, info) -> None:
+        rr = self.rr
+        from rbpf.maps import dense_map
+        from rbpf.mapper import beam_ends
+
+        n_top = min(self.top_k, pf.n)
+        if not self._blueprint_sent:
+            self._static(n_top)
+        self._time(k, scan.stamp)
+        self._updates += 1
+        w = np.asarray(info["weights"], dtype=np.float64)
+        best = pf.best()
+        poses = pf.poses
+        radii = 0.03 + 0.25 * np.sqrt(w / max(w.max(), 1e-300))
+        self.rec.log("world/particles", rr.Points2D(poses[:, :2], radii=radii, colors=weight_colours(w)))
+        self.rec.log("world/best/pose", rr.Points2D(poses[best:best + 1, :2], radii=0.12, colors=[255, 60, 60]),
+                     rr.Arrows2D(origins=poses[best:best + 1, :2],
+                                 vectors=[[0.6 * math.cos(poses[best, 2]), 0.6 * math.sin(poses[best, 2])]],
+                                 colors=[255, 60, 60]))
+        self.odom.append(np.array(scan.odom[:2], dtype=np.float64))
+        _, ex, ey, hit = beam_ends(poses[best:best + 1], np.asarray(scan.laser_pose, dtype=np.float64),
+                                   scan.ranges, scan.angles, pf.model.max_range, pf.model.max_urange)[1:]
+        pts = np.stack([ex[0][hit], ey[0][hit]], axis=1)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        self.rec.log("world/scan", rr.Points2D(pts, radii=0.03, colors=[230, 60, 200]))
+        self.rec.log("stats/neff", rr.Scalars(float(info["neff"])))
+        if info.get("resampled"):
+            self.rec.log("stats/resampled", rr.Scalars(float(info["neff"])))
+        score = np.asarray(info["score"], dtype=np.float64)
+        self.rec.log("stats/scan_match_score", rr.Scalars(float(score[best]) if score.size else 0.0))
+        self.rec.log("stats/weights", rr.BarChart(w))
+        if "ancestors" in info:
+            self.rec.log("stats/ancestors", rr.Scalars(float(info["ancestors"])))
+        if self._updates % self.map_every == 1 or self.map_every == 1:
+            self.rec.log("stats/common_ancestor_age", rr.Scalars(float(common_ancestor_age(pf.tree, pf.nodes))))
+            self.rec.log("world/best/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[best])],
+                                                            colors=[255, 60, 60], radii=0.03))
+            self.rec.log("world/odometry/path", rr.LineStrips2D([np.array(self.odom)], colors=[120, 120, 120],
+                                                                radii=0.03))
+            sp = split_nodes(pf.tree, pf.nodes, pf.nodes[best])
+            self.rec.log("world/ancestry/splits", rr.Points2D(pf.tree.pose[sp, :2], radii=0.1,
+                                                              colors=[60, 200, 255]))
+            prob, origin = dense_map(pf.grids, best, pf.cfg.mapModel)
+            self._log_map("world/map", prob, origin, pf.grids.resolution)
+            order = np.argsort(-w, kind="stable")[:n_top]
+            for r, i in enumerate(order):
+                prob, origin = dense_map(pf.grids, int(i), pf.cfg.mapModel)
+                self._log_map(f"particles/{r}/map", prob, origin, pf.grids.resolution)
+                self.rec.log(f"particles/{r}/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[i])],
+                                                                    colors=[255, 160, 40], radii=0.03))
+                self.rec.log(f"particles/{r}/info", rr.TextDocument(
+                    f"rank {r}: particle {int(i)}, weight {w[i]:.4f}, accumulated log weight {pf.acc[i]:.2f}"))
+
+    def finish(self, pf, scan_index, stamp, prob=None, origin=None, resolution=None) -> None:
+        """The final map (re-integrated along the best path) and the whole best path, at the last scan."""
+        rr = self.rr
+        if pf.updates == 0:
+            return
+        self._time(scan_index, stamp)
+        best = pf.best()
+        self.rec.log("world/best/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[best])],
+                                                        colors=[255, 60, 60], radii=0.03))
+        if self.odom:
+            self.rec.log("world/odometry/path", rr.LineStrips2D([np.array(self.odom)], colors=[120, 120, 120],
+                                                                radii=0.03))
+        if prob is not None:
+            self._log_map("world/map", prob, origin, resolution)
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def log_compare(rrd: str | None, spawn: bool, panels) -> None:
+    """``rbpf compare`` in Rerun: one 2D view per map, side by side. ``panels``: list of
+    (name, prob, origin, resolution, trajectory xy (M, 2))."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    rec = rr.RecordingStream("rbpf-compare")
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    sinks = []
+    if spawn:
+        rec.spawn(connect=False)
+        sinks.append(rr.GrpcSink())
+    if rrd:
+        sinks.append(rr.FileSink(str(rrd)))
+    if sinks:
+        rec.set_sinks(*sinks)
+    colours = [[20, 150, 60], [220, 40, 40], [30, 120, 230]]
+    for i, (name, prob, origin, res, xy) in enumerate(panels):
+        rec.log(name, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        png, factor, _ = map_png(prob, 0)
+        rec.log(f"{name}/map", rr.EncodedImage(contents=png, media_type="image/png", draw_order=-10.0),
+                rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[res, res, 1.0]),
+                static=True)
+        rec.log(f"{name}/path", rr.LineStrips2D([np.asarray(xy)[:, :2]], colors=colours[i % 3], radii=0.04),
+                static=True)
+    views = [rrb.Spatial2DView(origin="/", contents=f"/{name}/**", name=name) for name, *_ in panels]
+    rec.send_blueprint(rrb.Blueprint(rrb.Horizontal(*views)))
+    rec.flush()
+    rec.disconnect()

@@ -1,0 +1,82 @@
+"""rbpf compare: the odometry and filter maps on one canvas, with figures, checked for content."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rbpf.cli import main
+from rbpf.compare import COLOURS, canvas_of, draw_path, find_relations, grey, place
+from rbpf.outputs import read_map, read_trajectory
+from rrd import decode_png, read_rrd
+
+
+@pytest.fixture(scope="module")
+def compared(sim_drift, tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    assert main(["compare", str(sim_drift / "sim.clf"), "--out", str(out), "--relations",
+                 str(sim_drift / "relations.txt"), "--particles", "15", "--rrd", str(out / "c.rrd")]) == 0
+    return out, json.loads((out / "compare.json").read_text())
+
+
+def test_figures(compared):
+    _, r = compared
+    odo, flt = r["maps"]["odometry"], r["maps"]["filter"]
+    assert odo["eval"]["matched"] == flt["eval"]["matched"] > 0
+    assert flt["eval"]["trans_mean"] < odo["eval"]["trans_mean"] / 3
+    # a consistent map is more certain: more confidently free/occupied cells, less entropy
+    assert flt["map_quality"]["confident_fraction"] > odo["map_quality"]["confident_fraction"]
+    assert flt["map_quality"]["mean_entropy_bits"] < odo["map_quality"]["mean_entropy_bits"]
+
+
+def test_picture_panels_are_the_maps_aligned(compared):
+    out, r = compared
+    img = decode_png((out / "compare.png").read_bytes())
+    c = r["canvas"]
+    w, h, gap = c["panel_width"], c["panel_height"], c["gap"]
+    assert img.shape == (h, 3 * w + 2 * gap, 3)
+    maps = [read_map(out / name / "map.yaml") for name in ("odometry", "filter")]
+    origin, shape = canvas_of([(p, o) for p, o, _ in maps], maps[0][2])
+    assert shape == (h, w) and np.allclose(origin, c["origin"])
+    for i, (name, (prob, o, res)) in enumerate(zip(("odometry", "filter"), maps)):
+        panel = img[:, i * (w + gap): i * (w + gap) + w]
+        ref = grey(place(prob, o, origin, shape, res))[::-1]
+        path = (panel == COLOURS[name]).all(axis=2)
+        assert path.sum() > 100                          # the trajectory is drawn
+        assert np.array_equal(panel[~path], ref[~path])  # everything else is the map, in place
+    ov = img[:, 2 * (w + gap):]
+    filt = np.nan_to_num(place(*maps[1][:2], origin, shape, maps[1][2]), nan=0)[::-1] > 0.65
+    odo = np.nan_to_num(place(*maps[0][:2], origin, shape, maps[0][2]), nan=0)[::-1] > 0.65
+    only = filt & ~odo
+    mark = np.zeros(shape + (3,), dtype=np.uint8)
+    width = max(1, int(round(0.15 / c["resolution"])))
+    for name in ("odometry", "filter"):
+        stamps, poses = read_trajectory(out / name / "trajectory.txt")
+        draw_path(mark, poses, origin, c["resolution"], (1, 1, 1), width)
+    on_path = mark[::-1, :, 0] == 1
+    sel = only & ~on_path
+    assert sel.sum() > 100
+    assert (ov[sel] == COLOURS["filter"]).all()
+    assert (ov[~filt & ~odo & ~on_path] == 255).all()
+
+
+def test_recording_has_the_pair(compared):
+    out, _ = compared
+    ents = read_rrd(out / "c.rrd")
+    for name in ("odometry", "filter"):
+        prob, origin, res = read_map(out / name / "map.yaml")
+        row = ents[f"/{name}/map"][0]
+        assert row["static"]
+        assert decode_png(bytes(row["EncodedImage:blob"][0])).shape == prob.shape
+        np.testing.assert_allclose(row["Transform3D:translation"][0][:2], origin, atol=1e-5)
+        assert f"/{name}/path" in ents
+
+
+def test_relations_found_beside_the_log(tmp_path):
+    (tmp_path / "intel.clf").write_text("")
+    assert find_relations(str(tmp_path / "intel.clf")) is None
+    (tmp_path / "intel.relations").write_text("")
+    assert find_relations(str(tmp_path / "intel.clf")) == str(tmp_path / "intel.relations")
+    (tmp_path / "s.clf.gz").write_text("")
+    (tmp_path / "s.relations").write_text("")
+    assert find_relations(str(tmp_path / "s.clf.gz")) == str(tmp_path / "s.relations")
