@@ -44,9 +44,14 @@ def _config_from(args):
 
 
 def _common_log(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", nargs="?", help="CARMEN log (.clf/.log, optionally .gz); the bundled sample if omitted")
+    p.add_argument("log", nargs="?", help="CARMEN log (.clf/.log, optionally .gz), ROS 1 .bag or ROS 2 bag folder; "
+                   "the bundled sample if omitted")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="read on past malformed lines and report how many were skipped, by reason")
+    p.add_argument("--scan-topic", dest="cfg_scanTopic", metavar="TOPIC", default=None,
+                   help="ROS bags: the LaserScan topic (default: the bag's only one)")
+    p.add_argument("--odom-topic", dest="cfg_odomTopic", metavar="TOPIC", default=None,
+                   help="ROS bags: the Odometry topic (default: the bag's only one, else /tf odom -> base)")
 
 
 def cmd_map(args) -> int:
@@ -139,6 +144,21 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_convert(args) -> int:
+    from rbpf.convert import convert
+
+    cfg = _config_from(args)
+    info = convert(args.log, args.out, args.to, cfg, skip_bad_lines=args.skip_bad_lines, storage=args.storage)
+    _report_skipped(info)
+    for n in info.get("notes", []):
+        print(f"warning: {n}", file=sys.stderr)
+    if info.get("mount_spread", 0) > 1e-3:
+        print(f"warning: the laser mount varies by up to {info['mount_spread']:.4f} within the log; "
+              f"/tf_static holds the median {info['mount']}", file=sys.stderr)
+    print(f"convert: {info['scans']} scans -> {args.out}")
+    return 0
+
+
 def cmd_eval(args) -> int:
     from rbpf.evaluate import evaluate_files
 
@@ -214,6 +234,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", type=float, default=None, metavar="M", help="cell size in metres (delta, 0.05)")
     _config_options(s)
     s.set_defaults(func=cmd_map)
+
+    s = sub.add_parser("convert", help="CARMEN log -> ROS bag, or ROS bag -> CARMEN log")
+    _common_log(s)
+    s.add_argument("--to", required=True, choices=["bag2", "bag1", "carmen"],
+                   help="bag2: ROS 2 bag folder; bag1: ROS 1 .bag file; carmen: CARMEN text log")
+    s.add_argument("--out", required=True, metavar="PATH", help="the bag (folder or .bag) or log to write")
+    s.add_argument("--storage", default="sqlite3", choices=["sqlite3", "mcap"], help="ROS 2 storage (sqlite3)")
+    _config_options(s)
+    s.set_defaults(func=cmd_convert)
 
     s = sub.add_parser("eval", help="relative-pose error against a benchmark relations file (Kuemmerle 2009)")
     s.add_argument("trajectory", help="'t x y theta' trajectory (a run's trajectory.txt)")

@@ -67,6 +67,11 @@ class Config:
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
     refineScans: bool = False           # match every scan against the final map from its composed pose
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
+    # ROS bags (ignored for CARMEN logs)
+    scanTopic: str = ""                 # LaserScan topic; "" = the bag's only one
+    odomTopic: str = ""                 # Odometry topic; "" = the bag's only one, else /tf odom -> baseFrame
+    baseFrame: str = ""                 # robot frame; "" = the Odometry child frame, else base_footprint/base_link
+    laserPose: str = ""                 # "x,y,theta" of the laser in baseFrame when /tf_static lacks it
 
     def __post_init__(self):
         checks = [
@@ -87,6 +92,12 @@ class Config:
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),
         ]
+        if self.laserPose:
+            try:
+                ok = len(self.laser_pose()) == 3
+            except ValueError:
+                ok = False
+            checks.append(("laserPose", ok, "must be 'x,y,theta' (metres, metres, radians)"))
         for name in ("maxRange", "maxUrange"):
             v = getattr(self, name)
             checks.append((name, v is None or (math.isfinite(v) and v > 0), "must be a positive number of metres"))
@@ -127,6 +138,20 @@ class Config:
             else:
                 flat[k] = v
         return cls.from_dict(flat, str(path))
+
+    def laser_pose(self):
+        """laserPose as (x, y, theta), or None when not set."""
+        if not self.laserPose:
+            return None
+        vals = [float(v) for v in self.laserPose.replace(" ", "").split(",")]
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise ValueError(self.laserPose)
+        return tuple(vals)
+
+    def source_options(self) -> dict:
+        """The log reader's options: odometry source (CARMEN), topics and frames (bags)."""
+        return {"odom_source": self.odomSource, "scan_topic": self.scanTopic, "odom_topic": self.odomTopic,
+                "base_frame": self.baseFrame, "laser_pose": self.laser_pose()}
 
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)

@@ -27,7 +27,7 @@ def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Con
     """Fill maxRange / maxUrange from the log where the config leaves them unset."""
     if cfg.maxRange is not None and cfg.maxUrange is not None:
         return cfg
-    mr, mu = range_limits(log, skip_bad_lines=skip_bad_lines)
+    mr, mu = range_limits(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())
     max_range = cfg.maxRange if cfg.maxRange is not None else mr
     max_urange = cfg.maxUrange if cfg.maxUrange is not None else min(mu, max_range)
     return cfg.replace(maxRange=float(max_range), maxUrange=float(max_urange))
@@ -76,7 +76,7 @@ class MapJob:
         traj = self._trajectory()
         model = sensor_model(self.cfg)
         grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())
         bar = Progress("map", self.progress)
         which = np.zeros(1, dtype=np.int64)
         n = 0
@@ -279,7 +279,7 @@ def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch:
                            cfg.minimumScore)
         out[idx] = new
 
-    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, odom_source=cfg.odomSource)):
+    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())):
         if k >= out.shape[0]:
             break
         rows.append((k, used_beams(scan.ranges, scan.angles, model.max_range, model.max_urange, cfg.lskip,
@@ -364,7 +364,7 @@ class RunJob:
                        "ancestors": [int(a) for a in data["ancestors"]]}
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
@@ -436,7 +436,7 @@ class RunJob:
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)
         last = int(upd_scans[-1])
-        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines, odom_source=self.cfg.odomSource)):
+        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())):
             if k > last:
                 break
             p = pose_of.get(k)

@@ -11,22 +11,32 @@ from rbpf.logs.scan import Scan
 __all__ = ["Scan", "open_log", "range_limits"]
 
 
-def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "auto"):
-    """The reader for a log path (CARMEN text logs, plain or gzipped). ``odom_source``: "auto" (ODOM lines
-    where the log has them, else the laser lines' odometry), "odom" or "line"."""
+def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "auto", scan_topic: str = "",
+             odom_topic: str = "", base_frame: str = "", laser_pose=None):
+    """The reader for a log path, chosen from the path: a ROS 1 ``.bag``, a ROS 2 bag folder (or its .db3 /
+    .mcap file), else a CARMEN text log, plain or gzipped. ``odom_source`` (CARMEN): "auto" (ODOM lines where
+    the log has them, else the laser lines' odometry), "odom" or "line". The topics, base frame and laser pose
+    are for bags (see :mod:`rbpf.logs.rosbag`)."""
+    from rbpf.logs.rosbag import is_bag
+
+    if is_bag(path):
+        from rbpf.logs.rosbag import BagReader
+
+        return BagReader(path, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic, odom_topic=odom_topic,
+                         base_frame=base_frame, laser_pose=laser_pose)
     from rbpf.logs.carmen import CarmenReader
 
     return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source)
 
 
-def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000):
+def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, **source):
     """(maxRange, maxUrange) read off the first ``head_scans`` scans of a log.
 
     maxRange: the laser's stated maximum (ROBOTLASER), else the "no return" value when one value repeats
     at the top of the readings (81.83, 81.91, 50.0, 32.767 are all seen), else just above the largest reading.
     maxUrange: the largest real reading below maxRange, rounded up to the next metre, capped at maxRange.
     """
-    reader = open_log(path, skip_bad_lines=skip_bad_lines)
+    reader = open_log(path, skip_bad_lines=skip_bad_lines, **source)
     tops = []
     stated = []
     for k, s in enumerate(reader):

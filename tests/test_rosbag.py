@@ -1,0 +1,164 @@
+"""ROS bags in and out: bags written by rosbags itself read back as the CARMEN source; the same SLAM result."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rbpf.cli import main
+from rbpf.config import Config
+from rbpf.convert import convert
+from rbpf.errors import InputError
+from rbpf.logs import open_log
+from rbpf.logs.rosbag import beam_angles, parse_stamp, stamp_string, yaw_of
+
+pytest.importorskip("rosbags")
+
+
+def same_scans(a, b, odom_atol=1e-15):
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b):
+        assert x.stamp_str == y.stamp_str and x.stamp == y.stamp
+        assert np.array_equal(x.ranges, y.ranges, equal_nan=True)
+        assert np.array_equal(x.angles, y.angles)
+        assert np.array_equal(x.laser_pose, y.laser_pose)
+        assert np.allclose(x.odom, y.odom, rtol=0, atol=odom_atol)
+
+
+@pytest.fixture(scope="module")
+def bags(sim_drift, tmp_path_factory):
+    d = tmp_path_factory.mktemp("bags")
+    log = str(sim_drift / "sim.clf")
+    out = {}
+    for name, to, storage in [("sqlite", "bag2", "sqlite3"), ("mcap", "bag2", "mcap"), ("ros1.bag", "bag1", "sqlite3")]:
+        p = d / name
+        convert(log, str(p), to, Config(), storage=storage)
+        out[name] = p
+    return log, out
+
+
+@pytest.mark.parametrize("name", ["sqlite", "mcap", "ros1.bag"])
+def test_bag_reads_back_as_the_carmen_log(bags, name):
+    log, out = bags
+    same_scans(list(open_log(log)), list(open_log(out[name])))
+
+
+def test_bag_to_carmen_and_back(bags, tmp_path):
+    log, out = bags
+    clf = tmp_path / "back.clf"
+    assert main(["convert", str(out["sqlite"]), "--to", "carmen", "--out", str(clf)]) == 0
+    same_scans(list(open_log(log)), list(open_log(clf)))
+
+
+def test_same_slam_result_from_bag_and_log(bags, tmp_path):
+    log, out = bags
+    args = ["--particles", "8", "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "3"]
+    assert main(["run", log, "--out", str(tmp_path / "clf")] + args) == 0
+    assert main(["run", str(out["mcap"]), "--out", str(tmp_path / "bag")] + args) == 0
+    assert (tmp_path / "clf" / "trajectory.txt").read_text() == (tmp_path / "bag" / "trajectory.txt").read_text()
+    assert (tmp_path / "clf" / "config.toml").read_text() == (tmp_path / "bag" / "config.toml").read_text()
+    assert main(["map", str(out["ros1.bag"]), "--out", str(tmp_path / "map")]) == 0
+    assert (tmp_path / "map" / "map.pgm").exists()
+
+
+def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False):
+    """A ROS 2 bag written here: /scan (odd readings), odometry only on /tf, the mount on /tf_static."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    V, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    Tr, TFS, TFM = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"], T["tf2_msgs/msg/TFMessage"]
+    LS = T["sensor_msgs/msg/LaserScan"]
+
+    def hdr(t, frame):
+        return Header(stamp=Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9))), frame_id=frame)
+
+    def tf(t, parent, child, x, y, yaw, roll=0.0):
+        cr, sr, cy, sy = math.cos(roll / 2), math.sin(roll / 2), math.cos(yaw / 2), math.sin(yaw / 2)
+        q = Q(x=sr * cy, y=-sr * sy if roll else 0.0, z=cr * sy, w=cr * cy)
+        return TFS(header=hdr(t, parent), child_frame_id=child, transform=Tr(translation=V(x=x, y=y, z=0.3), rotation=q))
+
+    with Writer(path, version=9) as w:
+        cs = w.add_connection("/scan", LS.__msgtype__, typestore=ts)
+        if two_scan_topics:
+            w.add_connection("/scan_rear", LS.__msgtype__, typestore=ts)
+        ct = w.add_connection("/tf", TFM.__msgtype__, typestore=ts)
+        cst = w.add_connection("/tf_static", TFM.__msgtype__, typestore=ts)
+        if with_static:
+            st = TFM(transforms=[tf(100.0, "base_link", "laser", 0.2, -0.1, 0.05, roll=math.pi if flipped else 0.0)])
+            w.write(cst, 100_000_000_000, ts.serialize_cdr(st, TFM.__msgtype__))
+        for k in range(11):                    # odometry at 10 Hz: x = t - 100, yaw = 0.1 (t - 100)
+            t = 100.0 + 0.1 * k
+            m = TFM(transforms=[tf(t, "odom", "base_link", t - 100.0, 0.0, 0.1 * (t - 100.0))])
+            w.write(ct, int(round(t * 1e9)), ts.serialize_cdr(m, TFM.__msgtype__))
+        for k in range(3):                     # scans between odometry samples
+            t = 100.25 + 0.3 * k
+            r = np.array([1.0, np.inf, np.nan, 0.01, 35.0, 2.5], dtype=np.float32)
+            m = LS(header=hdr(t, "laser"), angle_min=-0.5, angle_max=0.5, angle_increment=0.2, time_increment=0.0,
+                   scan_time=0.0, range_min=0.05, range_max=30.0, ranges=r, intensities=np.zeros(0, np.float32))
+            w.write(cs, int(round(t * 1e9)), ts.serialize_cdr(m, LS.__msgtype__))
+
+
+def test_odd_bag_readings_tf_odometry_and_mount(tmp_path):
+    _handmade_bag(tmp_path / "b")
+    scans = list(open_log(tmp_path / "b"))
+    assert [s.stamp_str for s in scans] == ["100.250000", "100.550000", "100.850000"]
+    s = scans[0]
+    # inf -> range_max (a max-range reading that clears); NaN and below range_min -> ignored; 35 > range_max kept
+    assert s.ranges[1] == 30.0 and np.isnan(s.ranges[2]) and np.isnan(s.ranges[3]) and s.ranges[4] == 35.0
+    assert s.max_range == 30.0
+    np.testing.assert_allclose(s.angles, -0.5 + 0.2 * np.arange(6), atol=1e-7)
+    np.testing.assert_allclose(s.laser_pose, [0.2, -0.1, 0.05], atol=1e-9)
+    for sc in scans:                           # odometry interpolated from /tf at the scan's stamp
+        t = float(sc.stamp_str) - 100.0
+        np.testing.assert_allclose(sc.odom, [t, 0.0, 0.1 * t], atol=1e-9)
+
+
+def test_upside_down_laser_mirrors_the_beams(tmp_path):
+    _handmade_bag(tmp_path / "b", flipped=True)
+    s = next(iter(open_log(tmp_path / "b")))
+    np.testing.assert_allclose(s.angles, -(-0.5 + 0.2 * np.arange(6)), atol=1e-7)
+    # the mount is Rx(pi) Rz(0.05): yaw first, then a half turn about the base's x axis, so the laser looks
+    # along -0.05 and scans clockwise: beam a points along -0.05 - a
+    np.testing.assert_allclose(s.laser_pose, [0.2, -0.1, -0.05], atol=1e-7)
+
+
+def test_missing_mount_uses_the_option(tmp_path):
+    _handmade_bag(tmp_path / "b", with_static=False)
+    r = open_log(tmp_path / "b")
+    s = next(iter(r))
+    assert np.array_equal(s.laser_pose, [0, 0, 0]) and "laserPose" in r.notes[0]
+    s = next(iter(open_log(tmp_path / "b", laser_pose=(0.1, 0.0, 0.0))))
+    assert np.array_equal(s.laser_pose, [0.1, 0, 0])
+
+
+def test_ambiguous_scan_topic_lists_them(tmp_path, capsys):
+    _handmade_bag(tmp_path / "b", two_scan_topics=True)
+    assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "/scan, /scan_rear" in err and "--scan-topic" in err and "Traceback" not in err
+    assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m"), "--scan-topic", "/scan"]) == 0
+
+
+def test_wrong_topic_and_missing_bag(tmp_path, capsys):
+    _handmade_bag(tmp_path / "b")
+    with pytest.raises(InputError, match="no topic /laser; the bag has: /scan"):
+        list(open_log(tmp_path / "b", scan_topic="/laser"))
+    with pytest.raises(InputError, match="/tf is tf2_msgs/msg/TFMessage"):
+        list(open_log(tmp_path / "b", scan_topic="/tf"))
+    assert main(["map", str(tmp_path / "nothere.bag"), "--out", str(tmp_path / "m")]) == 2
+    assert "nothere.bag" in capsys.readouterr().err
+
+
+def test_stamps_and_angles_helpers():
+    assert parse_stamp("976052857.435172") == (976052857, 435172000)
+    assert stamp_string(976052857, 435172000) == "976052857.435172"
+    assert stamp_string(1, 5) == "1.000000005"
+    for t in np.linspace(-3.1, 3.1, 50):
+        assert abs(yaw_of((0, 0, math.sin(t / 2), math.cos(t / 2))) - t) < 1e-15
+    n = 361
+    a = beam_angles(n, np.float32(-math.pi / 2), np.float32(math.pi / (n - 1)))
+    assert np.array_equal(a, -math.pi / 2 + math.pi / (n - 1) * np.arange(n))
