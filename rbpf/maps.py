@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from rbpf.grid import GridSet
 from scanmatch.tiles import HITS, LO, VISITS
@@ -51,3 +54,57 @@ def map_quality(prob: np.ndarray, occupied=0.65, free=0.196) -> dict:
         "confident_fraction": float(np.mean((known > occupied) | (known < free))),
         "mean_entropy_bits": float(ent.mean()),
     }
+
+
+def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
+    """A small 8-bit picture of map k for viewers, straight from the tiles: (image, origin_xy, metres per pixel).
+
+    The map's tile extent is cut into factor x factor blocks of cells (factor = the smallest that keeps the
+    longer side within ``max_px``); a pixel shows the most occupied observed cell of its block in the
+    map_server grey scale (255 (1 - p), at most 254), 205 where the block was never observed. Row 0 = lowest y.
+    """
+    ext = grids.extent_cells(k)
+    if ext is None:
+        return np.full((1, 1), 205, dtype=np.uint8), (0.0, 0.0), grids.resolution
+    i0, j0, i1, j1 = (int(v) for v in ext)
+    w, h = i1 - i0, j1 - j0
+    f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
+    out = np.empty((-(-h // f), -(-w // f)), dtype=np.uint8)
+    _thumbnail(grids.pool, grids.tables[k], grids.tox, grids.toy, grids.tile_shift, i0, j0, w, h, f,
+               model == "counting", out)
+    return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
+
+
+@njit(cache=True)
+def _thumbnail(pool, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
+    m = (1 << tshift) - 1
+    best = np.full(out.shape, -np.inf)
+    for r in range(h):
+        j = j0 + r
+        ty = (j >> tshift) - toy
+        if ty < 0 or ty >= table.shape[0]:
+            continue
+        rr = r // f
+        for c in range(w):
+            i = i0 + c
+            tx = (i >> tshift) - tox
+            if tx < 0 or tx >= table.shape[1]:
+                continue
+            t = table[ty, tx]
+            if t < 0:
+                continue
+            vis = np.float64(pool[t, j & m, i & m, VISITS])
+            if vis <= 0:
+                continue
+            v = np.float64(pool[t, j & m, i & m, HITS]) / vis if counting else np.float64(pool[t, j & m, i & m, LO])
+            if v > best[rr, c // f]:
+                best[rr, c // f] = v
+    for a in range(out.shape[0]):
+        for b in range(out.shape[1]):
+            v = best[a, b]
+            if v == -np.inf:
+                out[a, b] = 205
+            else:
+                p = v if counting else 1.0 - 1.0 / (1.0 + math.exp(v))
+                g = np.rint(255.0 * (1.0 - p))
+                out[a, b] = np.uint8(min(max(g, 0.0), 254.0))

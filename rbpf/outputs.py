@@ -86,7 +86,7 @@ def map_image(prob: np.ndarray) -> np.ndarray:
     return img[::-1].copy()
 
 
-def _png_bytes(img: np.ndarray) -> bytes:
+def _png_bytes(img: np.ndarray, level: int = 6) -> bytes:
     """A PNG (8-bit grey, or RGB when img has 3 channels) made with zlib alone."""
     h, w = img.shape[:2]
     colour = 2 if img.ndim == 3 else 0
@@ -96,7 +96,7 @@ def _png_bytes(img: np.ndarray) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+            + chunk(b"IDAT", zlib.compress(raw, level)) + chunk(b"IEND", b""))
 
 
 def write_png(path, img: np.ndarray) -> None:

@@ -178,6 +178,15 @@ class RerunViz:
         self.rec.log(path, rr.EncodedImage(contents=png, media_type="image/png", draw_order=-10.0),
                      rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[s, s, 1.0]))
 
+    def _log_thumb(self, path, grids, k, model):
+        from rbpf.maps import thumbnail
+        from rbpf.outputs import _png_bytes
+
+        img, origin, s = thumbnail(grids, k, self.map_px, model)
+        self.rec.log(path, self.rr.EncodedImage(contents=_png_bytes(img, level=1), media_type="image/png",
+                                                draw_order=-10.0),
+                     self.rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[s, s, 1.0]))
+
     def _path(self, tree, leaf):
         _, poses = tree.path(int(leaf))
         return poses[:, :2]
@@ -185,7 +194,6 @@ class RerunViz:
     # -- the run loop ------------------------------------------------------------------------------------
     def update(self, pf, scan, k, info) -> None:
         rr = self.rr
-        from rbpf.maps import dense_map
         from rbpf.mapper import beam_ends
 
         n_top = min(self.top_k, pf.n)
@@ -225,12 +233,10 @@ class RerunViz:
             sp = split_nodes(pf.tree, pf.nodes, pf.nodes[best])
             self.rec.log("world/ancestry/splits", rr.Points2D(pf.tree.pose[sp, :2], radii=0.1,
                                                               colors=[60, 200, 255]))
-            prob, origin = dense_map(pf.grids, best, pf.cfg.mapModel)
-            self._log_map("world/map", prob, origin, pf.grids.resolution)
+            self._log_thumb("world/map", pf.grids, best, pf.cfg.mapModel)
             order = np.argsort(-w, kind="stable")[:n_top]
             for r, i in enumerate(order):
-                prob, origin = dense_map(pf.grids, int(i), pf.cfg.mapModel)
-                self._log_map(f"particles/{r}/map", prob, origin, pf.grids.resolution)
+                self._log_thumb(f"particles/{r}/map", pf.grids, int(i), pf.cfg.mapModel)
                 self.rec.log(f"particles/{r}/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[i])],
                                                                     colors=[255, 160, 40], radii=0.03))
                 self.rec.log(f"particles/{r}/info", rr.TextDocument(

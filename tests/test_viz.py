@@ -139,3 +139,52 @@ def test_ancestry_split_points():
     assert common_ancestor_age(t, g2[:2]) == 1
     assert common_ancestor_age(t, g2[:1]) == 0
     assert root[0] == 0 and list(g1) == [1, 2, 3]
+
+
+def test_thumbnail_against_dense_map(sim_drift):
+    """The viewer's map picture, straight from the tiles, equals the dense map max-pooled by hand."""
+    from rbpf.grid import GridSet
+    from rbpf.maps import thumbnail
+    from rbpf.mapper import SensorModel, integrate_scan
+    from scanmatch.tiles import HITS, LO, VISITS
+
+    grids = GridSet(1, 0.05)
+    which = np.zeros(1, dtype=np.int64)
+    for k, s in enumerate(open_log(sim_drift / "sim.clf")):
+        if k % 7 == 0:
+            integrate_scan(grids, which, s.odom[None], s.laser_pose, s.ranges, s.angles, SensorModel(max_range=30, max_urange=30))
+        if k > 400:
+            break
+    i0, j0, i1, j1 = grids.extent_cells(0)
+    for model in ("logodds", "counting"):
+        for px in (40, 97, 10000):
+            img, origin, scale = thumbnail(grids, 0, px, model)
+            f = max(1, math.ceil(max(i1 - i0, j1 - j0) / px))
+            assert scale == pytest.approx(0.05 * f) and origin == pytest.approx((i0 * 0.05, j0 * 0.05))
+            vis = grids.window(0, i0, j0, i1 - i0, j1 - j0, VISITS).astype(np.float64)
+            if model == "counting":
+                p = grids.window(0, i0, j0, i1 - i0, j1 - j0, HITS) / np.where(vis > 0, vis, 1)
+            else:
+                lo = grids.window(0, i0, j0, i1 - i0, j1 - j0, LO).astype(np.float64)
+                p = 1 - 1 / (1 + np.exp(lo))
+            p[vis <= 0] = np.nan
+            ref = np.full(img.shape, 205, dtype=np.uint8)
+            for a in range(img.shape[0]):
+                for b in range(img.shape[1]):
+                    block = p[a * f:(a + 1) * f, b * f:(b + 1) * f]
+                    block = block[np.isfinite(block)]
+                    if block.size:
+                        ref[a, b] = min(254, max(0, np.rint(255 * (1 - block.max()))))
+            assert np.array_equal(img, ref), (model, px)
+
+
+def test_in_run_maps_are_placed_at_the_tile_extent(recorded):
+    _, ents, _, _ = recorded
+    for row in ents["/world/map"][:-1] + ents["/particles/0/map"]:
+        img = decode_png(bytes(row["EncodedImage:blob"][0]))
+        s = row["Transform3D:scale"][0][0]
+        assert max(img.shape) <= PX
+        t = row["Transform3D:translation"][0]
+        # the origin sits on a tile corner (32 cells of 5 cm)
+        assert abs(t[0] / 1.6 - round(t[0] / 1.6)) < 1e-4 and abs(t[1] / 1.6 - round(t[1] / 1.6)) < 1e-4
+        assert s >= 0.05 - 1e-9
