@@ -130,9 +130,9 @@ def cmd_compare(args) -> int:
     cfg = _config_from(args)
     rrd = _check_rrd(args.rrd)
     r = compare(args.log, args.out, cfg, relations=args.relations, skip_bad_lines=args.skip_bad_lines,
-                rrd=rrd, spawn=args.rerun)
+                rrd=rrd, spawn=args.rerun, scan_matching=not args.no_scan_matching)
     for name, f in r["maps"].items():
-        line = f"compare: {name:9s} "
+        line = f"compare: {name:13s} "
         if "eval" in f:
             e = f["eval"]
             line += f"{e['trans_mean']:.4f} m {e['rot_mean']:.3f} deg over {e['matched']} relations; "
@@ -156,6 +156,19 @@ def cmd_convert(args) -> int:
         print(f"warning: the laser mount varies by up to {info['mount_spread']:.4f} within the log; "
               f"/tf_static holds the median {info['mount']}", file=sys.stderr)
     print(f"convert: {info['scans']} scans -> {args.out}")
+    return 0
+
+
+def cmd_odometry(args) -> int:
+    from rbpf.pipeline import MapJob
+
+    cfg = _config_from(args)
+    if cfg.odometry == "wheel":
+        cfg = cfg.replace(odometry="kiss-icp")
+    m = MapJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines).run()
+    _report_skipped(m)
+    print(f"odometry ({cfg.odometry}): {m['scans_integrated']} scans -> {args.out}/trajectory.txt, "
+          f"{args.out}/map.pgm, {m['wall_s']:.1f} s")
     return 0
 
 
@@ -223,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="benchmark relations for the error of each trajectory (default: LOG's .relations beside it)")
     s.add_argument("--rerun", action="store_true", help="show the maps side by side in the Rerun viewer")
     s.add_argument("--rrd", metavar="FILE", help="save the side-by-side maps as a Rerun recording")
+    s.add_argument("--no-scan-matching", action="store_true",
+                   help="leave out the third map, kiss-icp scan matching alone (rbpf odometry)")
     _config_options(s)
     s.set_defaults(func=cmd_compare)
 
@@ -234,6 +249,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", type=float, default=None, metavar="M", help="cell size in metres (delta, 0.05)")
     _config_options(s)
     s.set_defaults(func=cmd_map)
+
+    s = sub.add_parser("odometry", help="scan-matching-only trajectory (kiss-icp) and its map")
+    _common_log(s)
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _config_options(s)
+    s.set_defaults(func=cmd_odometry)
 
     s = sub.add_parser("convert", help="CARMEN log -> ROS bag, or ROS bag -> CARMEN log")
     _common_log(s)

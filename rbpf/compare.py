@@ -139,10 +139,9 @@ def _trajectory_xy(path):
 
 
 def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, spawn=False, progress=None,
-            extra_runs=()):
-    """Run the raw-odometry mapper and the filter on ``log`` into ``out_dir``/odometry and ``out_dir``/filter
-    and write ``compare.png`` and ``compare.json``. ``extra_runs``: (name, callable(out_dir) -> None) for more
-    maps (each writes map.yaml and trajectory.txt into its folder)."""
+            scan_matching: bool = True):
+    """Run the raw-odometry mapper, the filter and (``scan_matching``) kiss-icp alone on ``log`` into
+    ``out_dir``/odometry, /filter, /scan_matching, and write ``compare.png`` and ``compare.json``."""
     from rbpf.evaluate import evaluate_files
     from rbpf.maps import map_quality
     from rbpf.outputs import ensure_dir, read_map, write_json, write_png
@@ -156,7 +155,10 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
         raise InputError(f"{relations}: no such relations file")
     runs = [("odometry", lambda d: MapJob(log, d, cfg, skip_bad_lines=skip_bad_lines, progress=progress).run()),
             ("filter", lambda d: RunJob(log, d, cfg, skip_bad_lines=skip_bad_lines, progress=progress).run())]
-    runs += list(extra_runs)
+    if scan_matching:
+        sm = cfg.replace(odometry="kiss-icp" if cfg.odometry == "wheel" else cfg.odometry)
+        runs.append(("scan matching",
+                     lambda d: MapJob(log, d, sm, skip_bad_lines=skip_bad_lines, progress=progress).run()))
     panels, figures = [], {}
     res = None
     for name, job in runs:

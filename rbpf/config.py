@@ -67,6 +67,10 @@ class Config:
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
     refineScans: bool = False           # match every scan against the final map from its composed pose
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
+    # motion input
+    odometry: str = "wheel"             # "wheel" (the log's), "kiss-icp" (scan-to-map), "fused" (kiss-icp seeded by wheel)
+    kissVoxel: float | None = None      # kiss-icp voxel (m); from the laser's range when not set
+    kissThreads: int = 1                # kiss-icp registration threads (1: leave the cores to numba)
     # ROS bags (ignored for CARMEN logs)
     scanTopic: str = ""                 # LaserScan topic; "" = the bag's only one
     odomTopic: str = ""                 # Odometry topic; "" = the bag's only one, else /tf odom -> baseFrame
@@ -89,6 +93,8 @@ class Config:
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
+            ("odometry", self.odometry in ("wheel", "kiss-icp", "fused"), "must be 'wheel', 'kiss-icp' or 'fused'"),
+            ("kissThreads", self.kissThreads >= 0, "must be >= 0 (0: all cores)"),
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),
         ]
@@ -98,7 +104,7 @@ class Config:
             except ValueError:
                 ok = False
             checks.append(("laserPose", ok, "must be 'x,y,theta' (metres, metres, radians)"))
-        for name in ("maxRange", "maxUrange"):
+        for name in ("maxRange", "maxUrange", "kissVoxel"):
             v = getattr(self, name)
             checks.append((name, v is None or (math.isfinite(v) and v > 0), "must be a positive number of metres"))
         for name, ok, what in checks:

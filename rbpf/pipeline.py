@@ -10,6 +10,7 @@ import numpy as np
 from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.logs import open_log, range_limits
+from rbpf.odometry import odometry_stream
 from rbpf.poses import compose, inverse
 
 
@@ -24,7 +25,12 @@ def resolve_log(log) -> str:
 
 
 def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Config:
-    """Fill maxRange / maxUrange from the log where the config leaves them unset."""
+    """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry and
+    the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise."""
+    from rbpf.odometry import KISS_MOTION_NOISE, WHEEL_MOTION_NOISE
+
+    if cfg.odometry != "wheel" and all(getattr(cfg, k) == v for k, v in WHEEL_MOTION_NOISE.items()):
+        cfg = cfg.replace(**KISS_MOTION_NOISE)
     if cfg.maxRange is not None and cfg.maxUrange is not None:
         return cfg
     mr, mu = range_limits(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())
@@ -76,7 +82,8 @@ class MapJob:
         traj = self._trajectory()
         model = sensor_model(self.cfg)
         grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())
+        reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
+                                          **self.cfg.source_options()), self.cfg)
         bar = Progress("map", self.progress)
         which = np.zeros(1, dtype=np.int64)
         n = 0
@@ -364,7 +371,8 @@ class RunJob:
                        "ancestors": [int(a) for a in data["ancestors"]]}
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())
+        reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
+                                          **self.cfg.source_options()), cfg)
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
@@ -406,6 +414,8 @@ class RunJob:
                 self._checkpoint(pf, last_k + 1, history)
         bar.close()
         pf.times["read"] = t_read
+        if hasattr(reader, "seconds"):            # kiss-icp odometry (inside the read time)
+            pf.times["odometry"] = reader.seconds
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
                 "scores": np.array(scores), "stats": reader.stats, "ancestors": ancestors, "jumps": jumps.jumps}
 

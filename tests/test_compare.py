@@ -21,7 +21,8 @@ def compared(sim_drift, tmp_path_factory):
 
 def test_figures(compared):
     _, r = compared
-    odo, flt = r["maps"]["odometry"], r["maps"]["filter"]
+    odo, flt, sm = r["maps"]["odometry"], r["maps"]["filter"], r["maps"]["scan matching"]
+    assert sm["eval"]["trans_mean"] < odo["eval"]["trans_mean"]
     assert odo["eval"]["matched"] == flt["eval"]["matched"] > 0
     assert flt["eval"]["trans_mean"] < odo["eval"]["trans_mean"] / 3
     # a consistent map is more certain: more confidently free/occupied cells, less entropy
@@ -34,24 +35,28 @@ def test_picture_panels_are_the_maps_aligned(compared):
     img = decode_png((out / "compare.png").read_bytes())
     c = r["canvas"]
     w, h, gap = c["panel_width"], c["panel_height"], c["gap"]
-    assert img.shape == (h, 3 * w + 2 * gap, 3)
-    maps = [read_map(out / name / "map.yaml") for name in ("odometry", "filter")]
+    names = list(r["maps"])
+    assert names == ["odometry", "filter", "scan matching"] and c["panels"] == names + ["overlay"]
+    n = len(c["panels"])
+    assert img.shape == (h, n * w + (n - 1) * gap, 3)
+    maps = [read_map(out / name.replace(" ", "_") / "map.yaml") for name in names]
     origin, shape = canvas_of([(p, o) for p, o, _ in maps], maps[0][2])
     assert shape == (h, w) and np.allclose(origin, c["origin"])
-    for i, (name, (prob, o, res)) in enumerate(zip(("odometry", "filter"), maps)):
+    for i, (name, (prob, o, res)) in enumerate(zip(names, maps)):
         panel = img[:, i * (w + gap): i * (w + gap) + w]
         ref = grey(place(prob, o, origin, shape, res))[::-1]
         path = (panel == COLOURS[name]).all(axis=2)
         assert path.sum() > 100                          # the trajectory is drawn
         assert np.array_equal(panel[~path], ref[~path])  # everything else is the map, in place
-    ov = img[:, 2 * (w + gap):]
-    filt = np.nan_to_num(place(*maps[1][:2], origin, shape, maps[1][2]), nan=0)[::-1] > 0.65
-    odo = np.nan_to_num(place(*maps[0][:2], origin, shape, maps[0][2]), nan=0)[::-1] > 0.65
+    ov = img[:, (n - 1) * (w + gap):]
+    occ = [np.nan_to_num(place(p, o, origin, shape, res), nan=0)[::-1] > 0.65 for p, o, res in maps]
+    filt = occ[1]
+    odo = occ[0] | occ[2]
     only = filt & ~odo
     mark = np.zeros(shape + (3,), dtype=np.uint8)
     width = max(1, int(round(0.15 / c["resolution"])))
-    for name in ("odometry", "filter"):
-        stamps, poses = read_trajectory(out / name / "trajectory.txt")
+    for name in names:
+        stamps, poses = read_trajectory(out / name.replace(" ", "_") / "trajectory.txt")
         draw_path(mark, poses, origin, c["resolution"], (1, 1, 1), width)
     on_path = mark[::-1, :, 0] == 1
     sel = only & ~on_path
@@ -63,7 +68,7 @@ def test_picture_panels_are_the_maps_aligned(compared):
 def test_recording_has_the_pair(compared):
     out, _ = compared
     ents = read_rrd(out / "c.rrd")
-    for name in ("odometry", "filter"):
+    for name in ("odometry", "filter", "scan_matching"):
         prob, origin, res = read_map(out / name / "map.yaml")
         row = ents[f"/{name}/map"][0]
         assert row["static"]
