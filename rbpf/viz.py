@@ -109,6 +109,48 @@ def common_ancestor_age(tree, leaves: np.ndarray) -> int:
     return age
 
 
+def _set_sinks(rr, rec, spawn, rrd) -> None:
+    """A live viewer (spawned) and/or a recording file. The viewer installed beside this Python is found even
+    when its folder is not on PATH (a venv used without activating it)."""
+    import os
+    import shutil
+    import sys
+
+    from rbpf.errors import OutputError
+
+    sinks = []
+    if spawn:
+        here = os.path.dirname(sys.executable)
+        if shutil.which("rerun") is None and os.path.isfile(os.path.join(here, "rerun")):
+            os.environ["PATH"] = here + os.pathsep + os.environ.get("PATH", "")
+        try:
+            rec.spawn(connect=False)
+        except Exception as e:
+            raise OutputError(f"--rerun: cannot start the Rerun viewer ({e}); save a recording with --rrd FILE "
+                              f"and open it with 'rerun FILE'") from None
+        sinks.append(rr.GrpcSink())
+    if rrd:
+        try:
+            sinks.append(rr.FileSink(str(rrd)))
+        except Exception as e:
+            raise OutputError(f"--rrd {rrd}: cannot write the recording ({e})") from None
+    if sinks:
+        rec.set_sinks(*sinks)
+
+
+def _close(rec, spawn) -> None:
+    """Flush and close. A viewer that went away (closed, or no display to open on) must not hold the end of
+    the run hostage nor lose its outputs: after 10 s the rest of the live stream is dropped, with a warning."""
+    import sys
+
+    try:
+        rec.flush(timeout_sec=10.0 if spawn else 1e38)
+    except RuntimeError as e:
+        print(f"warning: the Rerun viewer did not take the whole stream ({e}); a recording saved with --rrd "
+              f"is complete", file=sys.stderr)
+    rec.disconnect()
+
+
 class RerunViz:
     """Logs the filter to Rerun: a live viewer (``spawn``), a recording file (``rrd``), or both."""
 
@@ -117,20 +159,14 @@ class RerunViz:
         import rerun as rr
 
         self.rr = rr
+        self.spawn = bool(spawn)
         self.top_k = max(0, int(top_k))
         self.map_every = max(1, int(map_every))
         self.map_px = int(map_px)
         self.rec = rr.RecordingStream(app_id)
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
-        sinks = []
-        if spawn:
-            self.rec.spawn(connect=False)
-            sinks.append(rr.GrpcSink())
-        if rrd:
-            sinks.append(rr.FileSink(str(rrd)))
-        if sinks:
-            self.rec.set_sinks(*sinks)
+        _set_sinks(rr, self.rec, spawn, rrd)
         if recording_name:
             self.rec.send_recording_name(recording_name)
         self.odom = []
@@ -258,8 +294,7 @@ class RerunViz:
             self._log_map("world/map", prob, origin, resolution)
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        _close(self.rec, self.spawn)
 
 
 def log_compare(rrd: str | None, spawn: bool, panels) -> None:
@@ -271,14 +306,7 @@ def log_compare(rrd: str | None, spawn: bool, panels) -> None:
     rec = rr.RecordingStream("rbpf-compare")
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
-    sinks = []
-    if spawn:
-        rec.spawn(connect=False)
-        sinks.append(rr.GrpcSink())
-    if rrd:
-        sinks.append(rr.FileSink(str(rrd)))
-    if sinks:
-        rec.set_sinks(*sinks)
+    _set_sinks(rr, rec, spawn, rrd)
     colours = [[20, 150, 60], [220, 40, 40], [30, 120, 230]]
     for i, (name, prob, origin, res, xy) in enumerate(panels):
         rec.log(name, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
@@ -290,5 +318,4 @@ def log_compare(rrd: str | None, spawn: bool, panels) -> None:
                 static=True)
     views = [rrb.Spatial2DView(origin="/", contents=f"/{name}/**", name=name) for name, *_ in panels]
     rec.send_blueprint(rrb.Blueprint(rrb.Horizontal(*views)))
-    rec.flush()
-    rec.disconnect()
+    _close(rec, spawn)

@@ -16,12 +16,12 @@ import numpy as np
 
 def default_voxel(ranges: np.ndarray, angular_step: float) -> float:
     """Voxel size (m) for a planar laser: twice the spacing of neighbouring beams' end points at the median
-    range, within 5 cm .. 50 cm. (kiss-icp's own default, 1 % of the maximum range, suits 3D sweeps of
+    range, within 10 cm .. 50 cm. (kiss-icp's own default, 1 % of the maximum range, suits 3D sweeps of
     100 000 points; a 2D scan has a few hundred, and coarse voxels leave too few to register.)"""
     r = np.asarray(ranges, dtype=np.float64)
     r = r[np.isfinite(r) & (r > 0)]
     med = float(np.median(r)) if r.size else 5.0
-    return float(min(0.5, max(0.05, 2.0 * med * abs(angular_step))))
+    return float(min(0.5, max(0.1, 2.0 * med * abs(angular_step))))
 
 
 def se2_to_matrix(x: float, y: float, t: float) -> np.ndarray:
@@ -89,6 +89,7 @@ class KissOdometry:
         self.pose = np.eye(4)
         self.delta = np.eye(4)
         self.frames = 0
+        self._recent = []
         self.gate = (float(gate[0]), float(gate[1]))
         self.rejected = 0
         self.skipped = 0
@@ -98,6 +99,7 @@ class KissOdometry:
     # turns of +-TURNS rad, and keep the result that explains most points
     TURNS = (0.12, 0.25)
     min_reach_voxels = 10   # scans whose points (95 %) lie closer than this many voxels are not registered
+    recent_scans = 5
     good_fit = 0.8     # a result whose points sit this well in the map (score per point) is kept as it is
 
     def _align(self, source, initial, sigma, search):
@@ -107,7 +109,9 @@ class KissOdometry:
             return best
         from scipy.spatial import cKDTree
 
-        tree = cKDTree(np.asarray(self._map.point_cloud())[:, :2])
+        # fitness against the last few scans' points (the local map can hold 10^5 points: a tree of it per scan
+        # costs more than the registration)
+        tree = cKDTree(np.concatenate(self._recent))
         score = self._inliers(tree, source, best, sigma)
         if score >= self.good_fit * source.shape[0]:
             return best
@@ -163,6 +167,8 @@ class KissOdometry:
             self._thr.update_model_deviation(np.linalg.inv(initial) @ new)
         if down.shape[0]:
             self._map.update(down, new)
+            self._recent.append(down[:, :2] @ new[:2, :2].T + new[:2, 3])
+            del self._recent[:-self.recent_scans]
         self.delta = planar(np.linalg.inv(self.pose) @ new)
         self.pose = new
         self.frames += 1
