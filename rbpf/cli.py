@@ -137,8 +137,8 @@ def cmd_compare(args) -> int:
             e = f["eval"]
             line += f"{e['trans_mean']:.4f} m {e['rot_mean']:.3f} deg over {e['matched']} relations; "
         q = f["map_quality"]
-        line += (f"map {f['map']['width']}x{f['map']['height']}, confident {q.get('confident_fraction', 0):.3f}, "
-                 f"entropy {q.get('mean_entropy_bits', 0):.3f} bits")
+        line += (f"map {f['map']['width']}x{f['map']['height']}, end points on walls {f['endpoint_agreement']:.3f}, "
+                 f"confident {q.get('confident_fraction', 0):.3f}, entropy {q.get('mean_entropy_bits', 0):.3f} bits")
         print(line)
     print(f"compare: -> {r['picture']}, {os.path.join(args.out, 'compare.json')}")
     return 0

@@ -131,6 +131,42 @@ def render(panels, resolution: float, gap: int = 8):
     return np.concatenate(row, axis=1), info
 
 
+def endpoint_agreement(log, stamps, poses, prob, origin, resolution, cfg, skip_bad_lines=False) -> float:
+    """Share of the scans' beam end points (real returns) that land on an occupied cell (p > 0.65, within one
+    cell) of the map, each scan placed at its pose in the trajectory. A consistent map scores high; a smeared
+    one low, since other scans' rays clear its walls. (The share of confidently known cells does not tell the
+    two apart: a smeared map also sweeps a large free area.)"""
+    from rbpf.logs import open_log
+    from rbpf.poses import compose
+
+    occ = np.nan_to_num(prob, nan=0.0) > OCCUPIED
+    # dilate by one cell
+    pad = np.zeros((occ.shape[0] + 2, occ.shape[1] + 2), dtype=bool)
+    for dr in (0, 1, 2):
+        for dc in (0, 1, 2):
+            pad[dr:dr + occ.shape[0], dc:dc + occ.shape[1]] |= occ
+    pose_of = dict(zip(stamps, poses))
+    hit = total = 0
+    for scan in open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options()):
+        p = pose_of.get(scan.stamp_str)
+        if p is None:
+            continue
+        r = scan.ranges.astype(np.float64)
+        ok = np.isfinite(r) & (r > 0) & (r < cfg.maxRange) & (r <= cfg.maxUrange)
+        if not ok.any():
+            continue
+        lx, ly, lt = compose(p, scan.laser_pose)
+        a = lt + scan.angles[ok]
+        x = lx + r[ok] * np.cos(a)
+        y = ly + r[ok] * np.sin(a)
+        c = np.floor((x - origin[0]) / resolution).astype(np.int64) + 1
+        rr = np.floor((y - origin[1]) / resolution).astype(np.int64) + 1
+        inside = (c >= 0) & (c < pad.shape[1]) & (rr >= 0) & (rr < pad.shape[0])
+        hit += int(pad[rr[inside], c[inside]].sum())
+        total += int(ok.sum())
+    return hit / total if total else 0.0
+
+
 def _trajectory_xy(path):
     from rbpf.outputs import read_trajectory
 
@@ -145,7 +181,7 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
     from rbpf.evaluate import evaluate_files
     from rbpf.maps import map_quality
     from rbpf.outputs import ensure_dir, read_map, write_json, write_png
-    from rbpf.pipeline import MapJob, RunJob, resolve_log
+    from rbpf.pipeline import MapJob, RunJob, effective_config, resolve_log
 
     log = resolve_log(log)
     ensure_dir(out_dir)
@@ -161,6 +197,7 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
                      lambda d: MapJob(log, d, sm, skip_bad_lines=skip_bad_lines, progress=progress).run()))
     panels, figures = [], {}
     res = None
+    ecfg = effective_config(cfg, log, skip_bad_lines)
     for name, job in runs:
         d = os.path.join(out_dir, name.replace(" ", "_"))
         ensure_dir(d)
@@ -170,6 +207,8 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
         fig = {"folder": d, "map": {"width": int(prob.shape[1]), "height": int(prob.shape[0]),
                                     "origin": [float(origin[0]), float(origin[1])], "resolution": res},
                "map_quality": map_quality(prob), "trajectory_poses": len(stamps),
+               "endpoint_agreement": endpoint_agreement(log, stamps, poses, prob, origin, res, ecfg,
+                                                        skip_bad_lines),
                "path_length_m": float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T))) if len(poses) > 1
                else 0.0}
         if isinstance(m, dict) and "wall_s" in m:

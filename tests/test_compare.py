@@ -25,9 +25,11 @@ def test_figures(compared):
     assert sm["eval"]["trans_mean"] < odo["eval"]["trans_mean"]
     assert odo["eval"]["matched"] == flt["eval"]["matched"] > 0
     assert flt["eval"]["trans_mean"] < odo["eval"]["trans_mean"] / 3
-    # a consistent map is more certain: more confidently free/occupied cells, less entropy
-    assert flt["map_quality"]["confident_fraction"] > odo["map_quality"]["confident_fraction"]
-    assert flt["map_quality"]["mean_entropy_bits"] < odo["map_quality"]["mean_entropy_bits"]
+    # a consistent map: the scans' end points land on its walls far more often
+    assert flt["endpoint_agreement"] > odo["endpoint_agreement"] + 0.2
+    assert 0 < odo["endpoint_agreement"] < flt["endpoint_agreement"] <= 1
+    for m in (odo, flt, sm):
+        assert 0 < m["map_quality"]["mean_entropy_bits"] < 1 and m["map_quality"]["observed_cells"] > 1000
 
 
 def test_picture_panels_are_the_maps_aligned(compared):
@@ -75,6 +77,22 @@ def test_recording_has_the_pair(compared):
         assert decode_png(bytes(row["EncodedImage:blob"][0])).shape == prob.shape
         np.testing.assert_allclose(row["Transform3D:translation"][0][:2], origin, atol=1e-5)
         assert f"/{name}/path" in ents
+
+
+def test_endpoint_agreement_by_hand(tmp_path):
+    from rbpf.compare import endpoint_agreement
+    from rbpf.config import Config
+
+    # one scan of three beams from the origin, facing +x: end points at (1, 0), (0, 1) (beam at +90 deg) and
+    # (-2, 0) (beam at 180 deg); the map has a wall cell under the first only
+    log = tmp_path / "one.clf"
+    log.write_text("ROBOTLASER1 0 0 3.141592653589793 1.5707963267948966 80 0.01 0 3 1.0 1.0 2.0 0 "
+                   "0 0 0 0 0 0 0 0 0 0 0 5.0 h 5.0\n")
+    prob = np.zeros((100, 100), dtype=np.float32)
+    origin = (-2.5, -2.5)
+    prob[int(2.5 / 0.05), int(3.5 / 0.05)] = 0.9          # the cell holding (1, 0)
+    cfg = Config(maxRange=80.0, maxUrange=80.0)
+    assert endpoint_agreement(str(log), ["5.0"], np.zeros((1, 3)), prob, origin, 0.05, cfg) == pytest.approx(1 / 3)
 
 
 def test_relations_found_beside_the_log(tmp_path):
