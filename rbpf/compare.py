@@ -54,11 +54,10 @@ def place(prob, origin, canvas_origin, shape, resolution):
 
 
 def grey(prob: np.ndarray) -> np.ndarray:
-    """RGB of a map: white free, black occupied, light grey unknown (row 0 = lowest y)."""
-    g = np.full(prob.shape, 205, dtype=np.uint8)
-    k = np.isfinite(prob)
-    g[k] = np.clip(np.rint(255 * (1 - prob[k])), 0, 255).astype(np.uint8)
-    return np.repeat(g[..., None], 3, axis=2)
+    """RGB of a map in the map_server grey scale of map.png (row 0 = lowest y)."""
+    from rbpf.outputs import map_image
+
+    return np.repeat(map_image(prob)[::-1][..., None], 3, axis=2)
 
 
 def draw_path(img, xy, canvas_origin, resolution, colour, width: int = 1) -> None:

@@ -17,7 +17,7 @@ import os
 import numpy as np
 
 from rbpf.errors import InputError, OutputError
-from rbpf.logs.rosbag import parse_stamp
+from rbpf.logs.rosbag import parse_stamp, usual_steps
 
 
 def _mount_of(scans_mounts):
@@ -118,10 +118,7 @@ def step_of(angles) -> float:
     n = a.shape[0]
     if n < 2:
         return 0.0
-    cands = [a[1] - a[0], (a[-1] - a[0]) / (n - 1)]
-    for c in (math.pi / n, math.pi / (n - 1), 2 * math.pi / n, 2 * math.pi / (n - 1),
-              math.radians(round(math.degrees(a[1] - a[0]), 4))):
-        cands += [c, -c]
+    cands = [a[1] - a[0], (a[-1] - a[0]) / (n - 1)] + usual_steps(n, a[1] - a[0])
     idx = np.arange(n, dtype=np.float64)
     for c in cands:
         if np.array_equal(a[0] + c * idx, a):

@@ -19,8 +19,15 @@ SOURCES = ("wheel", "kiss-icp", "fused")
 
 # motion-model noise when the motion input is kiss-icp (used when srr/srt/str/stt are all left at GMapping's
 # wheel-odometry defaults): scan-to-map registration drifts far less than wheels, so the proposal is narrower
+NOISE_KEYS = ("srr", "srt", "str", "stt")
 KISS_MOTION_NOISE = {"srr": 0.05, "srt": 0.1, "str": 0.05, "stt": 0.1}
-WHEEL_MOTION_NOISE = {"srr": 0.1, "srt": 0.2, "str": 0.1, "stt": 0.2}
+
+
+def wheel_motion_noise() -> dict:
+    """GMapping's defaults, as Config has them."""
+    from rbpf.config import Config
+
+    return {k: Config.__dataclass_fields__[k].default for k in NOISE_KEYS}
 
 
 def scan_points(scan, max_range: float, max_urange: float) -> np.ndarray:

@@ -27,9 +27,9 @@ def resolve_log(log) -> str:
 def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Config:
     """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry and
     the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise."""
-    from rbpf.odometry import KISS_MOTION_NOISE, WHEEL_MOTION_NOISE
+    from rbpf.odometry import KISS_MOTION_NOISE, wheel_motion_noise
 
-    if cfg.odometry != "wheel" and all(getattr(cfg, k) == v for k, v in WHEEL_MOTION_NOISE.items()):
+    if cfg.odometry != "wheel" and all(getattr(cfg, k) == v for k, v in wheel_motion_noise().items()):
         cfg = cfg.replace(**KISS_MOTION_NOISE)
     if cfg.maxRange is not None and cfg.maxUrange is not None:
         return cfg

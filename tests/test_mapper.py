@@ -6,7 +6,6 @@ import pytest
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
-from scanmatch.tiles import NCH
 
 
 def _dense_cells(g, k=0):

@@ -3,7 +3,7 @@ import pytest
 
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
-from rbpf.sim import SimConfig, raycast, world_segments
+from rbpf.sim import raycast, world_segments
 from reference import integrate_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
 from scanmatch.optimize import hill_climb

@@ -100,15 +100,19 @@ def _float64_of(v32: float, candidates) -> float:
     return float(f)
 
 
+def usual_steps(n: int, approx: float) -> list:
+    """Angular steps a laser of n beams is commonly given with (pi/n, pi/(n-1), 2pi/n, 2pi/(n-1), and
+    ``approx`` rounded to 1e-4 degrees), both signs."""
+    out = [math.pi / n, math.pi / max(n - 1, 1), 2 * math.pi / n, 2 * math.pi / max(n - 1, 1),
+           math.radians(round(math.degrees(approx), 4))]
+    return out + [-c for c in out]
+
+
 def beam_angles(n: int, angle_min: float, inc: float) -> np.ndarray:
-    """Beam angles from LaserScan's float32 angle_min / angle_increment. Usual increments (pi/n, pi/(n-1),
-    2pi/n, whole and half degrees to 1e-4 deg) and the centred start are recovered in full float64, so a CARMEN
-    log written to a bag and read back has the very same angles."""
-    cands = [math.pi / n, math.pi / max(n - 1, 1), 2 * math.pi / n, 2 * math.pi / max(n - 1, 1)]
-    cands += [-c for c in cands]
-    deg = round(math.degrees(float(np.float32(inc))), 4)
-    cands += [math.radians(deg)]
-    step = _float64_of(inc, cands)
+    """Beam angles from LaserScan's float32 angle_min / angle_increment. The usual increments
+    (:func:`usual_steps`) and the centred start are recovered in full float64, so a CARMEN log written to a bag
+    and read back has the very same angles."""
+    step = _float64_of(inc, usual_steps(n, float(np.float32(inc))))
     starts = [-0.5 * (n - 1) * step, -math.pi, -0.5 * math.pi, 0.0, -0.5 * n * step]
     start = _float64_of(angle_min, starts)
     return start + step * np.arange(n, dtype=np.float64)
