@@ -65,7 +65,8 @@ class Config:
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
     odomSource: str = "auto"            # "auto": ODOM lines where the log has them; "line": the laser lines' own
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
-    refineScans: bool = False           # match every scan against the final map from its composed pose
+    refineScans: bool = False           # match every scan against the final map from its composed pose, then
+                                        # against the map of all scans at their refined poses
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
     # motion input
     odometry: str = "wheel"             # "wheel" (the log's), "kiss-icp" (scan-to-map), "fused" (kiss-icp seeded by wheel)

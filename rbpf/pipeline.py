@@ -256,6 +256,22 @@ def compose_trajectory(update_scans, update_poses, odom):
     return out
 
 
+def map_along(log, cfg, poses, skip_bad_lines=False):
+    """One map with every scan of the log (read order) integrated at ``poses[k]``."""
+    from rbpf.grid import GridSet
+    from rbpf.mapper import integrate_scan
+
+    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
+    model = sensor_model(cfg)
+    which = np.zeros(1, dtype=np.int64)
+    poses = np.asarray(poses, dtype=np.float64)
+    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())):
+        if k >= poses.shape[0]:
+            break
+        integrate_scan(grids, which, poses[k][None], scan.laser_pose, scan.ranges, scan.angles, model)
+    return grids
+
+
 def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
     pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose."""
@@ -455,7 +471,10 @@ class RunJob:
         pf.times["final_map"] = time.perf_counter() - t0
         if cfg.refineScans:
             t1 = time.perf_counter()
+            # round 1 against the final map; round 2 against the map of every scan at its refined pose
             traj = refine_trajectory(grids, self.log, traj, cfg, model, self.skip_bad_lines)
+            every = map_along(self.log, cfg, traj, self.skip_bad_lines)
+            traj = refine_trajectory(every, self.log, traj, cfg, model, self.skip_bad_lines)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
         prob, origin = dense_map(grids, 0, cfg.mapModel)
