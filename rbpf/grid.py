@@ -238,20 +238,24 @@ class GridSet:
         return out
 
 
+@njit(cache=True, inline="always")
+def tile_at(table, tox, toy, tshift, i, j):
+    """Pool index of the tile holding global cell (i, j) in one map's table, -1 when none."""
+    tx = (i >> tshift) - tox
+    ty = (j >> tshift) - toy
+    if ty < 0 or ty >= table.shape[0] or tx < 0 or tx >= table.shape[1]:
+        return -1
+    return table[ty, tx]
+
+
 @njit(cache=True)
 def _copy_window(pool, table, tox, toy, tshift, i0, j0, channel, out):
     m = (1 << tshift) - 1
     h, w = out.shape
     for r in range(h):
         j = j0 + r
-        ty = (j >> tshift) - toy
-        if ty < 0 or ty >= table.shape[0]:
-            continue
         for c in range(w):
             i = i0 + c
-            tx = (i >> tshift) - tox
-            if tx < 0 or tx >= table.shape[1]:
-                continue
-            t = table[ty, tx]
+            t = tile_at(table, tox, toy, tshift, i, j)
             if t >= 0:
                 out[r, c] = pool[t, j & m, i & m, channel]

@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rbpf.grid import GridSet
+from rbpf.grid import GridSet, tile_at
 from scanmatch.tiles import HITS, LO, VISITS
 
 
@@ -81,16 +81,10 @@ def _thumbnail(pool, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
     best = np.full(out.shape, -np.inf)
     for r in range(h):
         j = j0 + r
-        ty = (j >> tshift) - toy
-        if ty < 0 or ty >= table.shape[0]:
-            continue
         rr = r // f
         for c in range(w):
             i = i0 + c
-            tx = (i >> tshift) - tox
-            if tx < 0 or tx >= table.shape[1]:
-                continue
-            t = table[ty, tx]
+            t = tile_at(table, tox, toy, tshift, i, j)
             if t < 0:
                 continue
             vis = np.float64(pool[t, j & m, i & m, VISITS])
