@@ -36,7 +36,7 @@ class Config:
     astep: float = 0.05                 # initial angular step (rad)
     iterations: int = 5                 # step halvings
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
-    ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * particles))
+    ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
     fullnessThreshold: float = 0.1      # a cell with hits / visits above this is occupied for matching
     # motion model (odometry model, Probabilistic Robotics 5.4)

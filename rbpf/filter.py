@@ -11,7 +11,9 @@ One update (Grisetti, Stachniss, Burgard 2007):
    more than GATE = 4 standard deviations of the motion model from the odometry prediction) keeps the
    motion sample, weighted by its likelihood;
 4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles);
-5. resampling: Neff of the weights exp((w - max w) / (ogain N)), as GMapping smooths them; systematic
+5. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
+   (GMapping divides by ogain N, which flattens the weights N-fold: at 300 particles Intel resampled 175
+   times instead of 614 and the filter diverged, 8.5 m); systematic
    resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights.
 The best particle is the one with the highest accumulated log weight.
 """
@@ -35,6 +37,7 @@ from scanmatch.score import score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
 GATE = 4.0   # standard deviations of the motion model within which a scan-match mode is accepted
+TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever the number of particles
 
 
 @njit(cache=True, parallel=True)
@@ -200,7 +203,7 @@ class ParticleFilter:
         t5 = time.perf_counter()
         tm["mapping"] += t5 - t4
         self.nodes = self.tree.extend(self.nodes, self.poses, scan_index)
-        w = normalized(self.logw, 1.0 / (cfg.ogain * self.n))
+        w = normalized(self.logw, 1.0 / (cfg.ogain * TEMPER_PARTICLES))
         ne = neff(w)
         resampled = False
         if self.last_odom is not None and ne < cfg.resampleThreshold * self.n:
