@@ -101,27 +101,26 @@ def _slot(key, mask):
     return (h >> 17) & mask
 
 
-@njit(cache=True)
-def _set_add(keys, used, key):
+@njit(cache=True, inline="always")
+def _probe(keys, used, key):
+    """The slot holding ``key``, or the empty slot where it would go (linear probing)."""
     mask = keys.shape[0] - 1
     s = _slot(key, mask)
-    while used[s]:
-        if keys[s] == key:
-            return
+    while used[s] and keys[s] != key:
         s = (s + 1) & mask
+    return s
+
+
+@njit(cache=True)
+def _set_add(keys, used, key):
+    s = _probe(keys, used, key)
     used[s] = True
     keys[s] = key
 
 
 @njit(cache=True)
 def _set_has(keys, used, key):
-    mask = keys.shape[0] - 1
-    s = _slot(key, mask)
-    while used[s]:
-        if keys[s] == key:
-            return True
-        s = (s + 1) & mask
-    return False
+    return used[_probe(keys, used, key)]
 
 
 @njit(cache=True, parallel=True)
