@@ -44,6 +44,7 @@ class Config:
     srt: float = 0.2                    # rotation error from translation (as GMapping's code applies it)
     str: float = 0.1                    # translation error from rotation (as GMapping's code applies it)
     stt: float = 0.2                    # rotation error from rotation
+    motionModel: str = "local"          # "local": robot-frame Gaussian; "pr": (rot1, trans, rot2)
     # update gating
     linearUpdate: float = 1.0
     angularUpdate: float = 0.5
@@ -63,10 +64,13 @@ class Config:
     lMin: float = -2.0
     lMax: float = 3.5
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
-    odomSource: str = "auto"            # "auto": ODOM lines where the log has them; "line": the laser lines' own
+    odomSource: str = "line"            # CARMEN: "line" (the laser lines' own odometry; "auto" = "line"),
+                                        # "odom" (ODOM lines interpolated at each scan's time)
+    odomReverseFix: bool = True         # CARMEN: odometry advancing while ODOM's velocity is < 0 is mirrored
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
-    refineScans: bool = False           # match every scan against the final map from its composed pose, then
-                                        # against the map of all scans at their refined poses
+    refineScans: bool = True            # trajectory.txt: every scan matched against the final map from its
+                                        # composed pose, then against the map of all scans at their refined
+                                        # poses (the composed poses: trajectory.online.txt)
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
     # motion input
     odometry: str = "wheel"             # "wheel" (the log's), "kiss-icp" (scan-to-map), "fused" (kiss-icp seeded by wheel)
@@ -91,6 +95,7 @@ class Config:
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
+            ("motionModel", self.motionModel in ("local", "pr"), "must be 'local' or 'pr'"),
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
@@ -157,7 +162,8 @@ class Config:
 
     def source_options(self) -> dict:
         """The log reader's options: odometry source (CARMEN), topics and frames (bags)."""
-        return {"odom_source": self.odomSource, "scan_topic": self.scanTopic, "odom_topic": self.odomTopic,
+        return {"odom_source": self.odomSource, "reverse_fix": self.odomReverseFix, "scan_topic": self.scanTopic,
+                "odom_topic": self.odomTopic,
                 "base_frame": self.baseFrame, "laser_pose": self.laser_pose()}
 
     def replace(self, **kw) -> "Config":

@@ -61,7 +61,7 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
 
 @njit(cache=True, parallel=True)
 def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, offsets, gauss, rot1,
-             trans, rot2, srr, srt, str_, stt, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
+             trans, rot2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
     n = prev.shape[0]
     nk = offsets.shape[0]
     new = np.empty_like(prev)
@@ -74,7 +74,7 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
             # a mode the motion model rules out (beyond GATE sigmas of the odometry prediction) is a failed
             # match: greedy search can walk into a wrong optimum that the tempered weights would not punish
             lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
-                                     rot1, trans, rot2, srr, srt, str_, stt)
+                                     rot1, trans, rot2, srr, srt, str_, stt, mm)
             good = lpm > -0.5 * GATE * GATE
         if good:
             a = np.empty(nk)
@@ -85,7 +85,7 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
                 ll = score_pose(pool, table, tox, toy, shift, res, qx, qy, qt, mount, bx, by, fx, fy, kernel,
                                 occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
                 lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, rot1, trans, rot2,
-                                        srr, srt, str_, stt)
+                                        srr, srt, str_, stt, mm)
                 a[j] = ll + lp
             amax = a.max()
             w = np.exp(a - amax)
@@ -173,10 +173,12 @@ class ParticleFilter:
             info = {"score": np.zeros(self.n), "matched": np.zeros(self.n, dtype=bool)}
         else:
             t0 = time.perf_counter()
-            rot1, trans, rot2 = motion.increment(self.last_odom, scan.odom)
+            mm = motion.MODELS[cfg.motionModel]
+            rot1, trans, rot2 = motion.increment(self.last_odom, scan.odom, mm)
             noise = self.rng.standard_normal((self.n, 3))
             gauss = self.rng.standard_normal((self.n, 3))
-            moved = motion.sample(self.poses, rot1, trans, rot2, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt)
+            moved = motion.sample(self.poses, rot1, trans, rot2, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt,
+                                  mm)
             t1 = time.perf_counter()
             tm["motion"] += t1 - t0
             bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
@@ -189,7 +191,7 @@ class ParticleFilter:
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,
                                       mode, score, cfg.minimumScore, self.offsets, gauss, rot1, trans, rot2,
-                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mount, bx, by, fx, fy, cfg.kernelSize,
+                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, mount, bx, by, fx, fy, cfg.kernelSize,
                                       cfg.fullnessThreshold, cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()
             tm["proposal"] += t3 - t2

@@ -9,6 +9,17 @@ with the parameters as GMapping's motion model applies them (srr: translation fr
 translation from rotation, srt: rotation from translation, stt: rotation from rotation; its ROS
 documentation swaps the descriptions of srt and str, its code does this), and a small floor so a standing
 robot still has a proper density.
+
+Two forms, ``motionModel`` in the config:
+- ``"local"`` (default): the increment is (forward, left, turn) in the frame of the previous pose, each with
+  an independent Gaussian error, as GMapping samples:
+      forward: srr |dx| + str |dth| + 0.3 srr |dy|     left: srr |dy| + str |dth| + 0.3 srr |dx|
+      turn:    stt |dth| + srt sqrt(dx^2 + dy^2)
+- ``"pr"``: Probabilistic Robotics 5.4's (rot1, trans, rot2) with the sigmas above. It is degenerate when the
+  robot turns in place: rot1 is then the direction of a few millimetres of translation, known to
+  stt |rot1|, so a scan-match mode 2 cm to the side is hundreds of standard deviations off (tested) and
+  the proposal discards it, and the samples spread along one line only. On the benchmark logs the local
+  form is better (Intel 0.050 m vs 0.059 m, fr079 equal; see the README).
 """
 
 from __future__ import annotations
@@ -19,6 +30,10 @@ import numpy as np
 from numba import njit, prange
 
 SIGMA_FLOOR = 1e-3
+PR = 0         # Probabilistic Robotics 5.4: (rot1, trans, rot2)
+LOCAL = 1      # robot-frame (forward, left, turn) Gaussian, as GMapping samples
+LATERAL = 0.3  # the local model's cross-coupling: x noise from y motion and back, x LATERAL x srr
+MODELS = {"pr": PR, "local": LOCAL}
 
 
 @njit(cache=True, inline="always")
@@ -57,8 +72,36 @@ def apply(x, y, t, rot1, trans, rot2):
 
 
 @njit(cache=True, inline="always")
-def log_density(px, py, pt, qx, qy, qt, rot1, trans, rot2, srr, srt, str_, stt):
+def local_delta(ax, ay, at, bx, by, bt):
+    """Pose b in the frame of pose a: (forward, left, turn)."""
+    c = math.cos(at)
+    s = math.sin(at)
+    dx = bx - ax
+    dy = by - ay
+    return c * dx + s * dy, -s * dx + c * dy, wrap(bt - at)
+
+
+@njit(cache=True, inline="always")
+def local_sigmas(dx, dy, dth, srr, srt, str_, stt):
+    """Standard deviations of the robot-frame increment (forward, left, turn)."""
+    sxy = LATERAL * srr
+    sx = srr * abs(dx) + str_ * abs(dth) + sxy * abs(dy) + SIGMA_FLOOR
+    sy = srr * abs(dy) + str_ * abs(dth) + sxy * abs(dx) + SIGMA_FLOOR
+    sth = stt * abs(dth) + srt * math.sqrt(dx * dx + dy * dy) + SIGMA_FLOOR
+    return sx, sy, sth
+
+
+@njit(cache=True, inline="always")
+def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model):
     """log p(q | p, odometry increment), up to a constant that depends only on the increment."""
+    if model == LOCAL:
+        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt)
+        hx, hy, ht = local_delta(px, py, pt, qx, qy, qt)
+        ex = (hx - i0) / sx
+        ey = (hy - i1) / sy
+        et = wrap(ht - i2) / sth
+        return -0.5 * (ex * ex + ey * ey + et * et)
+    rot1, trans, rot2 = i0, i1, i2
     s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt)
     h1, ht, h2 = decompose(px, py, pt, qx, qy, qt)
     # compare as the same direction of travel
@@ -73,10 +116,22 @@ def log_density(px, py, pt, qx, qy, qt, rot1, trans, rot2, srr, srt, str_, stt):
 
 
 @njit(cache=True, parallel=True)
-def sample(poses, rot1, trans, rot2, noise, srr, srt, str_, stt):
+def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model):
     """New poses (N, 3): each pose moved by the increment perturbed with ``noise`` (N, 3) standard normals."""
     n = poses.shape[0]
     out = np.empty_like(poses)
+    if model == LOCAL:
+        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt)
+        for k in prange(n):
+            dx = i0 + sx * noise[k, 0]
+            dy = i1 + sy * noise[k, 1]
+            c = math.cos(poses[k, 2])
+            s = math.sin(poses[k, 2])
+            out[k, 0] = poses[k, 0] + c * dx - s * dy
+            out[k, 1] = poses[k, 1] + s * dx + c * dy
+            out[k, 2] = wrap(poses[k, 2] + i2 + sth * noise[k, 2])
+        return out
+    rot1, trans, rot2 = i0, i1, i2
     s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt)
     for k in prange(n):
         x, y, t = apply(poses[k, 0], poses[k, 1], poses[k, 2], rot1 + s1 * noise[k, 0], trans + st * noise[k, 1],
@@ -87,6 +142,9 @@ def sample(poses, rot1, trans, rot2, noise, srr, srt, str_, stt):
     return out
 
 
-def increment(a, b):
-    """Odometry increment (rot1, trans, rot2) from pose a to pose b (numpy arrays)."""
+def increment(a, b, model=0):
+    """Odometry increment from pose a to pose b (numpy arrays): (rot1, trans, rot2) for the PR model,
+    (forward, left, turn) in a's frame for the local one."""
+    if model == LOCAL:
+        return local_delta(float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2]))
     return decompose(float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2]))

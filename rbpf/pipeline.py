@@ -470,6 +470,9 @@ class RunJob:
                 integrate_scan(grids, which, p[None], scan.laser_pose, scan.ranges, scan.angles, model)
         pf.times["final_map"] = time.perf_counter() - t0
         if cfg.refineScans:
+            # the filter's own poses (the best path, scans between updates composed with odometry) stay
+            # beside the refined ones
+            write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
             t1 = time.perf_counter()
             # round 1 against the final map; round 2 against the map of every scan at its refined pose
             traj = refine_trajectory(grids, self.log, traj, cfg, model, self.skip_bad_lines)

@@ -65,7 +65,7 @@ def test_odometry_interpolated_from_odom_lines(tmp_path):
     text = ("ODOM 0.0 0.0 0.0 0 0 0 10.000000 h 0\n"
             + _flaser(3, [1, 1, 1], (9, 9, 0), (9, 9, 0), "10.250000")
             + "ODOM 1.0 2.0 0.4 0 0 0 11.000000 h 0\n")
-    s = list(open_log(_write(tmp_path, text)))[0]
+    s = list(open_log(_write(tmp_path, text), odom_source="odom"))[0]
     np.testing.assert_allclose(s.odom, [0.25, 0.5, 0.1])
 
 
@@ -139,8 +139,47 @@ def test_odom_source_line_and_odom(tmp_path):
             + _flaser(3, [1, 1, 1], (9, 9, 0), (9, 9, 0), "10.250000")
             + "ODOM 1.0 2.0 0.4 0 0 0 11.000000 h 0\n")
     p = _write(tmp_path, text)
-    s = list(open_log(p, odom_source="line"))[0]
+    for src in ("line", "auto"):
+        s = list(open_log(p, odom_source=src))[0]
+        np.testing.assert_allclose(s.odom, [9, 9, 0])
+    s = list(open_log(p))[0]
     np.testing.assert_allclose(s.odom, [9, 9, 0])
     q = _write(tmp_path, _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "1.0"), "q.clf")
     with pytest.raises(InputError, match="no ODOM line"):
         list(open_log(q, odom_source="odom"))
+
+
+def _reversing_log(tmp_path, corrupt: bool, name: str):
+    """The robot drives 1 m forward along x at 0.5 m/s, then 0.5 m back at -0.5 m/s; ODOM at 10 Hz, a scan
+    at 5 Hz. ``corrupt``: the logged pose keeps advancing while reversing (as fr079's odometry does)."""
+    lines, x = [], 0.0
+    for k in range(31):
+        t = 100.0 + 0.1 * k
+        tv = 0.5 if k <= 20 else -0.5
+        if k > 0:
+            x += 0.05 if (tv > 0 or corrupt) else -0.05
+        lines.append(f"ODOM {x:.6f} 0.000000 0.000000 {tv} 0.0 0.0 {t:.6f} host {t:.6f}\n")
+        if k % 2 == 0:
+            lines.append(_flaser(180, [2.0] * 180, (x, 0, 0), (x, 0, 0), f"{t + 1e-4:.6f}"))
+    return _write(tmp_path, "".join(lines), name)
+
+
+def test_odometry_advancing_while_reversing_is_mirrored(tmp_path):
+    bad = _reversing_log(tmp_path, corrupt=True, name="bad.clf")
+    reader = open_log(bad)
+    xs = np.array([s.odom[0] for s in reader])
+    # forward to 1.0 m, then back to 0.5 m: the true motion
+    truth = np.array([min(0.1 * k, 2.0 - 0.1 * k) for k in range(16)])
+    np.testing.assert_allclose(xs, truth, atol=0.011)      # the scans sit 0.1 ms after their ODOM line
+    assert reader.stats.odom_source["steps mirrored (reversing, tv < 0)"] == 5
+    # without the fix the raw odometry runs on to 1.5 m
+    raw = np.array([s.odom[0] for s in open_log(bad, reverse_fix=False)])
+    assert raw[-1] == pytest.approx(1.5, abs=0.011)
+
+
+def test_odometry_that_does_reverse_is_read_unchanged(tmp_path):
+    good = _reversing_log(tmp_path, corrupt=False, name="good.clf")
+    a = np.array([s.odom for s in open_log(good)])
+    b = np.array([s.odom for s in open_log(good, reverse_fix=False)])
+    assert np.array_equal(a, b)
+    assert a[-1, 0] == pytest.approx(0.5, abs=0.011)

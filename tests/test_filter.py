@@ -149,13 +149,30 @@ def test_resume_equals_uninterrupted(sim_drift, tmp_path):
 
 
 def test_refine_scans_matches_every_scan_against_the_final_map(sim_drift, run_drift, tmp_path):
-    out = tmp_path / "refined"
+    # the default run refines; without refinement trajectory.txt is the filter's own (online) trajectory
+    out = tmp_path / "plain"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
-                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--refineScans", "true"]) == 0
-    plain = evaluate_files(run_drift / "trajectory.txt", sim_drift / "relations.txt")
-    refined = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--refineScans", "false"]) == 0
+    assert not (out / "trajectory.online.txt").exists()
+    assert (out / "trajectory.txt").read_bytes() == (run_drift / "trajectory.online.txt").read_bytes()
+    plain = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+    refined = evaluate_files(run_drift / "trajectory.txt", sim_drift / "relations.txt")
     assert refined["coverage"] == 1.0
     assert refined["rot_mean"] < plain["rot_mean"]
     assert refined["trans_mean"] < plain["trans_mean"]
     # the map is the same (refinement moves only the trajectory)
     assert (out / "map.npy").read_bytes() == (run_drift / "map.npy").read_bytes()
+
+
+def test_online_trajectory_composes_odometry_between_updates(sim_drift, run_drift):
+    from rbpf.outputs import read_trajectory
+    from rbpf.poses import relative
+
+    stamps, online = read_trajectory(run_drift / "trajectory.online.txt")
+    odom = np.array([s.odom for s in open_log(sim_drift / "sim.clf")])
+    m = json.loads((run_drift / "metrics.json").read_text())
+    # between two updates a scan's pose moves from the previous scan's by exactly the odometry increment
+    # (to the 1e-6 of the printed poses); at an update it jumps to the filter's estimate
+    same = [np.allclose(relative(online[k - 1], online[k]), relative(odom[k - 1], odom[k]), atol=2e-5)
+            for k in range(1, len(stamps))]
+    assert len(same) - sum(same) == m["updates"] - 1, (len(same) - sum(same), m["updates"])

@@ -11,11 +11,12 @@ from rbpf.logs.scan import Scan
 __all__ = ["Scan", "open_log", "range_limits"]
 
 
-def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "auto", scan_topic: str = "",
-             odom_topic: str = "", base_frame: str = "", laser_pose=None):
+def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", scan_topic: str = "",
+             odom_topic: str = "", base_frame: str = "", laser_pose=None, reverse_fix: bool = True):
     """The reader for a log path, chosen from the path: a ROS 1 ``.bag``, a ROS 2 bag folder (or its .db3 /
-    .mcap file), else a CARMEN text log, plain or gzipped. ``odom_source`` (CARMEN): "auto" (ODOM lines where
-    the log has them, else the laser lines' odometry), "odom" or "line". The topics, base frame and laser pose
+    .mcap file), else a CARMEN text log, plain or gzipped. ``odom_source`` (CARMEN): "line" (the laser lines'
+    own odometry; "auto" is the same) or "odom" (ODOM lines interpolated at the scans' times); ``reverse_fix`` (CARMEN): odometry
+    steps that advance while the ODOM velocity is negative are mirrored (see :mod:`rbpf.logs.carmen`). The topics, base frame and laser pose
     are for bags (see :mod:`rbpf.logs.rosbag`)."""
     from rbpf.logs.rosbag import is_bag
 
@@ -26,7 +27,7 @@ def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "auto", s
                          base_frame=base_frame, laser_pose=laser_pose)
     from rbpf.logs.carmen import CarmenReader
 
-    return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source)
+    return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source, reverse_fix=reverse_fix)
 
 
 def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, **source):

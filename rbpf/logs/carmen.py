@@ -9,12 +9,20 @@ Conventions (see datasets/README.md):
 - The laser's mounting pose in the robot frame is the relative pose between the laser pose and the robot
   (odometry) pose printed in the line. When the two are equal, ``PARAM robot_frontlaser_offset``
   (``robot_rearlaser_offset`` for RLASER, facing backwards) gives it.
-- Odometry at a scan: in a log with ODOM messages, always those, interpolated at the scan's timestamp (held
-  at the first/last message outside their span; gaps longer than ``max_odom_gap`` are bridged and counted).
-  In a log without ODOM messages (mit-csail), the odometry fields of the laser line itself. One source per
-  log: the two disagree by up to 0.76 m in intel.clf, so mixing them would make the trajectory jump.
-  ``odom_source="line"`` takes the laser line's odometry even where ODOM lines exist (the pose the logger
-  associated with that scan; GMapping's reader does this), ``"odom"`` insists on ODOM lines.
+- Odometry at a scan: the odometry pose printed in the laser line itself (``odom_source="line"``, the
+  default; "auto" is the same): the pose the logger associated with that scan, which GMapping's reader
+  takes too. ``odom_source="odom"`` interpolates the ODOM lines at the scan's timestamp instead (held at the
+  first/last message outside their span; gaps longer than ``max_odom_gap`` are bridged and counted). The
+  laser lines' odometry is the better one: over Intel's short benchmark relations (at most 12 scans apart)
+  it is off by 0.021 m and 1.42 deg on average, the interpolated ODOM by 0.033 m and 1.68 deg (fr079:
+  equal). One source per log: the two disagree by up to 0.76 m in intel.clf. ODOM lines are still read for
+  their velocity (below).
+- Reversing: an ODOM line's ``tv`` is the signed forward velocity. In fr079.clf the odometry pose advances
+  along the heading in all 315 ODOM steps where tv < 0 (the robot reversing; the benchmark relations have
+  it going back), so the raw odometry is up to 0.8 m off in a few scans. With ``reverse_fix`` (default), a
+  scan-to-scan odometry step whose forward part is positive while the ODOM velocities between the two scans
+  average below -REVERSE_TV has its forward part mirrored, and the odometry continues from the mirrored pose
+  (counted in ``stats.odom_source``). A log without such steps is read bit for bit as without the fix.
 - File order is not time order (intel.clf steps back by up to 0.9 s): scans are re-ordered in a bounded
   window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
 """
@@ -33,8 +41,9 @@ import numpy as np
 
 from rbpf.errors import InputError, LogFormatError
 from rbpf.logs.scan import Scan
-from rbpf.poses import relative, wrap
+from rbpf.poses import compose, inverse, relative, wrap
 
+REVERSE_TV = 0.02   # m/s: ODOM velocities between two scans averaging below -this: the robot is reversing
 LASER_TYPES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
 
 
@@ -126,10 +135,14 @@ class CarmenReader:
     """
 
     def __init__(self, path, *, skip_bad_lines: bool = False, reorder_window: float = 5.0,
-                 max_odom_gap: float = 1.0, odom_source: str = "auto"):
+                 max_odom_gap: float = 1.0, odom_source: str = "line", reverse_fix: bool = True):
         if odom_source not in ("auto", "odom", "line"):
             raise ValueError(f"odom_source must be 'auto', 'odom' or 'line', got {odom_source!r}")
         self.odom_source = odom_source
+        self.reverse_fix = reverse_fix
+        self._rev = None
+        self._fix = None
+        self._fixed_prev = None
         self.path = os.fspath(path)
         self.skip_bad_lines = skip_bad_lines
         self.reorder_window = float(reorder_window)
@@ -251,7 +264,7 @@ class CarmenReader:
             if stamp_str == last_str:
                 st.skipped["duplicate timestamp"] += 1
                 return None
-            if odom_t and self.odom_source != "line":
+            if odom_t and self.odom_source == "odom":
                 odom, how = self._odom_at(stamp, odom_t, odom_p)
                 st.odom_source[how] += 1
             else:
@@ -260,6 +273,8 @@ class CarmenReader:
                                      f"at line {lineno}")
                 odom = robot
                 st.odom_source["laser line"] += 1
+            if odom_t and self.reverse_fix:
+                odom = self._unreverse(stamp, odom, odom_t, odom_p)
             last_emitted, last_str = stamp, stamp_str
             # drop odometry that no later scan can need
             cut = bisect.bisect_left(odom_t, stamp - self.reorder_window - self.max_odom_gap)
@@ -293,17 +308,18 @@ class CarmenReader:
                     if len(tok) != 10:
                         raise _Bad(f"ODOM: needs 10 fields, found {len(tok)}",
                                    "truncated line" if len(tok) < 10 else "extra fields")
-                    v = _floats([tok[1], tok[2], tok[3], tok[7]], "ODOM field")
-                    _finite_pose(v, "ODOM pose")
+                    v = _floats([tok[1], tok[2], tok[3], tok[7], tok[4]], "ODOM field")
+                    _finite_pose(v[:3], "ODOM pose")
+                    tv = float(v[4]) if math.isfinite(v[4]) else 0.0
                     st.messages[kind] += 1
                     t = float(v[3])
                     if odom_t and t < odom_t[-1]:
                         i = bisect.bisect_right(odom_t, t)
                         odom_t.insert(i, t)
-                        odom_p.insert(i, (v[0], v[1], v[2]))
+                        odom_p.insert(i, (v[0], v[1], v[2], tv))
                     else:
                         odom_t.append(t)
-                        odom_p.append((v[0], v[1], v[2]))
+                        odom_p.append((v[0], v[1], v[2], tv))
                     newest = max(newest, t)
                 elif kind == "PARAM":
                     if len(tok) < 3:
@@ -342,16 +358,53 @@ class CarmenReader:
             raise LogFormatError(self.path, lineno, what, reason)
         self.stats.skipped[reason] += 1
 
+    def _tv_over(self, t0, t1, odom_t, odom_p):
+        """The mean ODOM translational velocity of the messages in (t0, t1], else the one nearest t1."""
+        i = bisect.bisect_right(odom_t, t0)
+        j = bisect.bisect_right(odom_t, t1)
+        if j > i:
+            return sum(odom_p[q][3] for q in range(i, j)) / (j - i)
+        if j == 0:
+            return odom_p[0][3]
+        if j == len(odom_t) or t1 - odom_t[j - 1] <= odom_t[j] - t1:
+            return odom_p[j - 1][3]
+        return odom_p[j][3]
+
+    def _unreverse(self, stamp, odom, odom_t, odom_p):
+        """Odometry that moves the robot forward while the ODOM velocity says it is reversing (fr079: every
+        one of its 315 ODOM steps with tv < 0 advances along the heading; the relations have the robot going
+        back) has that step's forward part mirrored. Nothing changes in a log without such steps."""
+        prev = self._rev
+        self._rev = (stamp, odom)
+        if prev is None:
+            return odom
+        p_t, p_raw = prev
+        reversing = self._tv_over(p_t, stamp, odom_t, odom_p) < -REVERSE_TV
+        if self._fix is None and not reversing:
+            return odom
+        inc = relative(p_raw, odom)
+        if reversing and inc[0] > 0.0:
+            inc[0] = -inc[0]
+            self.stats.odom_source["steps mirrored (reversing, tv < 0)"] += 1
+            fixed = compose(self._fixed_prev if self._fix is not None else p_raw, inc)
+            self._fix = compose(fixed, inverse(odom))
+        elif self._fix is None:
+            return odom
+        else:
+            fixed = compose(self._fix, odom)
+        self._fixed_prev = fixed
+        return fixed
+
     def _odom_at(self, t, odom_t, odom_p):
         """(pose, how) of the odometry at time t from the ODOM buffer (never empty here)."""
         i = bisect.bisect_right(odom_t, t)
         if i == 0:
-            return np.array(odom_p[0]), "ODOM held (before the first)"
+            return np.array(odom_p[0][:3]), "ODOM held (before the first)"
         t0 = odom_t[i - 1]
         if t0 == t:
-            return np.array(odom_p[i - 1]), "ODOM interpolated"
+            return np.array(odom_p[i - 1][:3]), "ODOM interpolated"
         if i == len(odom_t):
-            return np.array(odom_p[-1]), "ODOM held (after the last)"
+            return np.array(odom_p[-1][:3]), "ODOM held (after the last)"
         t1 = odom_t[i]
         a = (t - t0) / (t1 - t0)
         p0, p1 = odom_p[i - 1], odom_p[i]
