@@ -53,6 +53,7 @@ class Config:
     resampleThreshold: float = 0.5
     # improved proposal (Grisetti, Stachniss, Burgard 2007)
     minimumScore: float = 0.0
+    matchGate: float = 8.0              # a scan-match mode beyond this many motion-model sigmas fails (0: off)
     llsamplerange: float = 0.01
     llsamplestep: float = 0.01
     lasamplerange: float = 0.005
@@ -95,6 +96,7 @@ class Config:
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
+            ("matchGate", self.matchGate >= 0, "must be >= 0 (0: off)"),
             ("motionModel", self.motionModel in ("local", "pr"), "must be 'local' or 'pr'"),
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),

@@ -7,9 +7,9 @@ One update (Grisetti, Stachniss, Burgard 2007):
 3. improved proposal: when the mode's score exceeds ``minimumScore``, the poses on a small grid around the
    mode (``llsamplerange/llsamplestep``, ``lasamplerange/lasamplestep``) are weighted by likelihood x motion
    prior; the Gaussian fitted to them is sampled for the new pose, and the log weight grows by the log of
-   their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or a mode
-   more than GATE = 4 standard deviations of the motion model from the odometry prediction) keeps the
-   motion sample, weighted by its likelihood;
+   their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or, with
+   ``matchGate`` > 0, a mode more than that many standard deviations of the motion model from the odometry
+   prediction) keeps the motion sample, weighted by its likelihood;
 4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles);
 5. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
    (GMapping divides by ogain N, which flattens the weights N-fold: at 300 particles Intel resampled 175
@@ -36,7 +36,6 @@ from scanmatch.optimize import hill_climb
 from scanmatch.score import score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
-GATE = 4.0   # standard deviations of the motion model within which a scan-match mode is accepted
 TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever the number of particles
 
 
@@ -60,7 +59,7 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
 
 
 @njit(cache=True, parallel=True)
-def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, offsets, gauss, rot1,
+def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, rot1,
              trans, rot2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
     n = prev.shape[0]
     nk = offsets.shape[0]
@@ -70,12 +69,12 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
     for k in prange(n):
         table = tables[k]
         good = score[k] > min_score
-        if good:
-            # a mode the motion model rules out (beyond GATE sigmas of the odometry prediction) is a failed
-            # match: greedy search can walk into a wrong optimum that the tempered weights would not punish
+        if good and gate > 0.0:
+            # optional: a mode the motion model rules out (beyond ``gate`` sigmas of the odometry prediction)
+            # counts as a failed match
             lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
                                      rot1, trans, rot2, srr, srt, str_, stt, mm)
-            good = lpm > -0.5 * GATE * GATE
+            good = lpm > -0.5 * gate * gate
         if good:
             a = np.empty(nk)
             for j in range(nk):
@@ -190,7 +189,7 @@ class ParticleFilter:
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,
-                                      mode, score, cfg.minimumScore, self.offsets, gauss, rot1, trans, rot2,
+                                      mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, rot1, trans, rot2,
                                       cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, mount, bx, by, fx, fy, cfg.kernelSize,
                                       cfg.fullnessThreshold, cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()
