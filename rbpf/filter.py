@@ -59,8 +59,10 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
 
 
 @njit(cache=True, parallel=True)
-def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, rot1,
-             trans, rot2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
+def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, i0,
+             i1, i2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
+    """The improved proposal for every particle; (i0, i1, i2) is the odometry increment in the form of motion
+    model ``mm`` (:mod:`rbpf.motion`)."""
     n = prev.shape[0]
     nk = offsets.shape[0]
     new = np.empty_like(prev)
@@ -73,7 +75,7 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
             # optional: a mode the motion model rules out (beyond ``gate`` sigmas of the odometry prediction)
             # counts as a failed match
             lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
-                                     rot1, trans, rot2, srr, srt, str_, stt, mm)
+                                     i0, i1, i2, srr, srt, str_, stt, mm)
             good = lpm > -0.5 * gate * gate
         if good:
             a = np.empty(nk)
@@ -83,7 +85,7 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
                 qt = mode[k, 2] + offsets[j, 2]
                 ll = score_pose(pool, table, tox, toy, shift, res, qx, qy, qt, mount, bx, by, fx, fy, kernel,
                                 occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
-                lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, rot1, trans, rot2,
+                lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, i0, i1, i2,
                                         srr, srt, str_, stt, mm)
                 a[j] = ll + lp
             amax = a.max()
@@ -173,11 +175,10 @@ class ParticleFilter:
         else:
             t0 = time.perf_counter()
             mm = motion.MODELS[cfg.motionModel]
-            rot1, trans, rot2 = motion.increment(self.last_odom, scan.odom, mm)
+            inc = motion.increment(self.last_odom, scan.odom, mm)
             noise = self.rng.standard_normal((self.n, 3))
             gauss = self.rng.standard_normal((self.n, 3))
-            moved = motion.sample(self.poses, rot1, trans, rot2, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt,
-                                  mm)
+            moved = motion.sample(self.poses, *inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm)
             t1 = time.perf_counter()
             tm["motion"] += t1 - t0
             bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
@@ -189,7 +190,7 @@ class ParticleFilter:
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,
-                                      mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, rot1, trans, rot2,
+                                      mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, *inc,
                                       cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, mount, bx, by, fx, fy, cfg.kernelSize,
                                       cfg.fullnessThreshold, cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()

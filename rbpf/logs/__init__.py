@@ -15,9 +15,10 @@ def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", s
              odom_topic: str = "", base_frame: str = "", laser_pose=None, reverse_fix: bool = True):
     """The reader for a log path, chosen from the path: a ROS 1 ``.bag``, a ROS 2 bag folder (or its .db3 /
     .mcap file), else a CARMEN text log, plain or gzipped. ``odom_source`` (CARMEN): "line" (the laser lines'
-    own odometry; "auto" is the same) or "odom" (ODOM lines interpolated at the scans' times); ``reverse_fix`` (CARMEN): odometry
-    steps that advance while the ODOM velocity is negative are mirrored (see :mod:`rbpf.logs.carmen`). The topics, base frame and laser pose
-    are for bags (see :mod:`rbpf.logs.rosbag`)."""
+    own odometry; "auto" is the same) or "odom" (ODOM lines interpolated at the scans' times);
+    ``reverse_fix`` (CARMEN): odometry steps that advance while the ODOM velocity is negative are mirrored
+    (see :mod:`rbpf.logs.carmen`). The topics, base frame and laser pose are for bags (see
+    :mod:`rbpf.logs.rosbag`)."""
     from rbpf.logs.rosbag import is_bag
 
     if is_bag(path):
