@@ -25,10 +25,14 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
     evals = 1
     refinement = 0
     cx, cy, ct = x, y, th
+    back = -1   # after a move, its reverse leads back to the pose just left, which scored lower: skipped
     while True:
         improved = False
         nx, ny, nt = cx, cy, ct
+        taken = -1
         for move in range(6):
+            if move == back:
+                continue
             px, py, pt = cx, cy, ct
             if move == 0:
                 px += ld
@@ -49,9 +53,12 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                 cur = s
                 nx, ny, nt = px, py, pt
                 improved = True
+                taken = move
         if improved:
             cx, cy, ct = nx, ny, nt
+            back = taken ^ 1
             continue
+        back = -1
         if refinement >= iterations:
             break
         refinement += 1
