@@ -13,6 +13,7 @@ import zlib
 import numpy as np
 
 from rbpf.errors import OutputError
+from rbpf.mapper import OCCUPIED_P
 
 
 def ensure_dir(path) -> str:
@@ -71,7 +72,7 @@ def write_npy(path, arr) -> None:
 
 
 # ---- maps ------------------------------------------------------------------------------------------
-OCCUPIED_THRESH = 0.65
+OCCUPIED_THRESH = OCCUPIED_P
 FREE_THRESH = 0.196
 
 

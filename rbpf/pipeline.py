@@ -42,7 +42,8 @@ def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Con
 def sensor_model(cfg: Config):
     from rbpf.mapper import SensorModel
 
-    return SensorModel(cfg.lOcc, cfg.lFree, cfg.lPrior, cfg.lMin, cfg.lMax, cfg.maxRange, cfg.maxUrange)
+    return SensorModel(cfg.lOcc, cfg.lFree, cfg.lPrior, cfg.lMin, cfg.lMax, cfg.maxRange, cfg.maxUrange,
+                       cfg.noHitStop)
 
 
 class MapJob:

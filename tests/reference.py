@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 
+STOP_LO = math.log(0.65 / 0.35)   # written out here: the reference does not import the kernel's constants
+
 
 def ray_cells_ref(u0, v0, u1, v1):
     """Cells whose open square the segment crosses with positive length, ordered along the segment."""
@@ -35,7 +37,9 @@ def logodds_update_ref(l_prev, hit, l_occ, l_free, l_0, l_min, l_max):
 
 def integrate_ref(cells, pose, mount, ranges, angles, res, model):
     """Integrate one scan into ``cells`` (a dict (i, j) -> [lo, hits, visits, sx, sy]) beam by beam; the end
-    cells of the scan's hits are not cleared by its other beams."""
+    cells of the scan's hits are not cleared by its other beams; with ``model.no_hit_stop`` a no-return ray
+    (r >= max_range) changes no log-odds from the first such cell on, or from a cell already occupied
+    (p >= 0.65); it still counts its visits."""
     x, y, t = pose
     lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
     ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
@@ -49,15 +53,20 @@ def integrate_ref(cells, pose, mount, ranges, angles, res, model):
         length = r if hit else model.max_urange
         ex = lx + length * math.cos(lt + a)
         ey = ly + length * math.sin(lt + a)
-        rays.append((hit, ex, ey, ray_cells_ref(lx / res, ly / res, ex / res, ey / res)))
-    hit_cells = {path[-1] for hit, _, _, path in rays if hit}
-    for hit, ex, ey, path in rays:
+        rays.append((hit, r >= model.max_range, ex, ey, ray_cells_ref(lx / res, ly / res, ex / res, ey / res)))
+    hit_cells = {path[-1] for hit, _, _, _, path in rays if hit}
+    for hit, noret, ex, ey, path in rays:
         free = path[:-1] if hit else path
+        blocked = False
         for c in free:
+            if noret and model.no_hit_stop and (c in hit_cells or cells.get(c, [model.l_0])[0] >= STOP_LO):
+                blocked = True
             if c in hit_cells:
                 continue
             v = cells.setdefault(c, [model.l_0, 0.0, 0.0, 0.0, 0.0])
-            v[0] = logodds_update_ref(v[0], False, model.l_occ, model.l_free, model.l_0, model.l_min, model.l_max)
+            if not blocked:
+                v[0] = logodds_update_ref(v[0], False, model.l_occ, model.l_free, model.l_0, model.l_min,
+                                          model.l_max)
             v[2] += 1
         if hit:
             c = path[-1]

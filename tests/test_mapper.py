@@ -6,6 +6,7 @@ import pytest
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
+from scanmatch.tiles import VISITS
 
 
 def _dense_cells(g, k=0):
@@ -87,3 +88,39 @@ def test_clamping():
         integrate_scan(g, [0], np.array([[0.5, 0.5, 0.0]]), np.zeros(3), np.array([3.0]), np.array([0.0]), model)
     lo = g.window(0, 0, 0, 4, 1)[0]
     np.testing.assert_allclose(lo, [-1.2, -1.2, -1.2, 2.5])
+
+
+def test_no_return_rays_stop_at_occupied_cells():
+    # a wall at cell 3 (one hit: log-odds 1.0, p 0.73); then a no-return ray along the same line
+    model = SensorModel(l_occ=1.0, l_free=-0.5, max_range=10.0, max_urange=5.0, l_min=-9, l_max=9)
+    pose, zero = np.array([[0.5, 0.5, 0.0]]), np.zeros(3)
+    visits = []
+    for stop, expect in ((True, [-1.0, -1.0, -1.0, 1.0, 0.0, 0.0]),       # cleared up to the wall, not beyond
+                         (False, [-1.0, -1.0, -1.0, 0.5, -0.5, -0.5])):   # through the wall, to maxUrange
+        g = GridSet(1, 1.0, tile_shift=2)
+        m = model._replace(no_hit_stop=stop)
+        integrate_scan(g, [0], pose, zero, np.array([3.0]), np.array([0.0]), m)
+        integrate_scan(g, [0], pose, zero, np.array([10.0]), np.array([0.0]), m)
+        np.testing.assert_allclose(g.window(0, 0, 0, 8, 1)[0][:6], expect)
+        visits.append(g.window(0, 0, 0, 8, 1, VISITS)[0])
+    # the counting model counts the visits either way
+    np.testing.assert_array_equal(visits[0], visits[1])
+    np.testing.assert_array_equal(visits[0][:7], [2, 2, 2, 2, 1, 1, 0])
+    # a real return beyond maxUrange (below maxRange) did pass through: it clears as before
+    g = GridSet(1, 1.0, tile_shift=2)
+    integrate_scan(g, [0], pose, zero, np.array([3.0]), np.array([0.0]), model)
+    integrate_scan(g, [0], pose, zero, np.array([7.0]), np.array([0.0]), model)
+    np.testing.assert_allclose(g.window(0, 0, 0, 8, 1)[0][3:6], [0.5, -0.5, -0.5])
+    # a cell below the occupied threshold (one hit, two misses: p 0.5) does not stop it; the wall behind it
+    # (two hits at cell 5) does
+    g = GridSet(1, 1.0, tile_shift=2)
+    integrate_scan(g, [0], pose, zero, np.array([3.0]), np.array([0.0]), model)
+    integrate_scan(g, [0], pose, zero, np.array([5.0]), np.array([0.0]), model._replace(max_urange=9.0))
+    integrate_scan(g, [0], pose, zero, np.array([5.0]), np.array([0.0]), model._replace(max_urange=9.0))
+    assert g.window(0, 0, 0, 8, 1)[0][3] == 0.0
+    integrate_scan(g, [0], pose, zero, np.array([10.0]), np.array([0.0]), model)
+    np.testing.assert_allclose(g.window(0, 0, 0, 8, 1)[0][3:7], [-0.5, -1.5, 2.0, 0.0])
+    # within one scan, a no-return ray stops at the end cell of another beam's hit
+    g = GridSet(1, 1.0, tile_shift=2)
+    integrate_scan(g, [0], pose, zero, np.array([3.0, 10.0]), np.array([0.0, 0.0]), model)
+    np.testing.assert_allclose(g.window(0, 0, 0, 8, 1)[0][:6], [-1.0, -1.0, -1.0, 1.0, 0.0, 0.0])

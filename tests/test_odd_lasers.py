@@ -6,10 +6,6 @@ from rbpf.cli import main
 from rbpf.sim import SimConfig, simulate
 from test_sim_map import precision_recall
 
-DENSE = ("known limitation: with a dense laser, rays of other scans that graze a wall clip its cells (the exact "
-         "traversal counts every cell a ray touches) and clear them; recall of the walls is 0.80-0.88 at 4000 "
-         "beams over 360 deg (0.95-0.98 at 1440, 0.99 at 720)")
-
 CASES = {
     "4000 beams over 360 deg": dict(beams=4000, fov_deg=360.0),
     "360 deg, angles wrap past pi": dict(beams=720, fov_deg=360.0, angle_min_deg=90.0),
@@ -19,8 +15,7 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=DENSE))
-                                  if n.startswith("4000") else n for n in CASES])
+@pytest.mark.parametrize("name", list(CASES))
 def test_odd_laser_maps_the_walls(tmp_path, name):
     sim = tmp_path / "sim"
     # walls off the cell grid, as real walls are
