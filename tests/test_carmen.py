@@ -105,10 +105,15 @@ def test_unknown_messages_counted(tmp_path):
     ("FLASER 3 1 1 1 nan 0 0 0 0 0 1.0 h 1.0\n", "pose is not finite"),
     ("FLASER three 1 1 1\n", "beam count 'three'"),
     ("ODOM 1 2\n", "ODOM: needs 10 fields"),
+    ("FLASER 3 1 1 1 0 0 0 0 0 0 1.0 h 1.0 7 7\n", "3 beams need 14 fields, found 16"),   # extra fields
+    ("FLASER 5 1 1 1 0 0 0 0 0 0 1.0 h 1.0\n", "5 beams need 16 fields, found 14"),      # count > readings
+    ("FLASER 3 1 1 1 0 inf 0 0 0 0 1.0 h 1.0\n", "pose is not finite"),
+    ("ODOM 1 2 3 0 0 0 1.0 h \xff\xfe\n", "not UTF-8"),
 ])
 def test_bad_line_error_names_file_and_line(tmp_path, bad, what):
     good = _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "0.500000")
-    p = _write(tmp_path, good + bad)
+    p = tmp_path / "log.clf"
+    p.write_bytes((good + bad).encode("latin-1"))
     with pytest.raises(LogFormatError) as e:
         list(open_log(p))
     assert str(e.value).startswith(f"{p}:2: ")
@@ -121,6 +126,8 @@ def test_bad_line_error_names_file_and_line(tmp_path, bad, what):
 def test_empty_and_missing(tmp_path):
     with pytest.raises(InputError, match="no laser messages"):
         list(open_log(_write(tmp_path, "")))
+    with pytest.raises(InputError, match="no laser messages"):        # odometry only
+        list(open_log(_write(tmp_path, "ODOM 1 2 3 0 0 0 1.0 h 1.0\nODOM 1 2 3 0 0 0 2.0 h 2.0\n", "odom.clf")))
     with pytest.raises(InputError, match="no such file"):
         list(open_log(tmp_path / "nope.clf"))
     with pytest.raises(InputError, match="is a directory"):

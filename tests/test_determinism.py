@@ -56,3 +56,18 @@ def test_resume_equals_uninterrupted_intel_prefix(tmp_path):
     RunJob(str(head), part, cfg, progress=False, stop=_StopAt(700), checkpoint_every=25).run()
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
+
+
+def test_resume_equals_uninterrupted_sample(tmp_path):
+    from rbpf.cli import main
+    from rbpf.config import Config
+    from rbpf.pipeline import RunJob
+    from test_filter import _StopAt
+
+    cfg = Config(particles=10, seed=4)
+    full, part = tmp_path / "full", tmp_path / "part"
+    RunJob(None, full, cfg, progress=False).run()
+    RunJob(None, part, cfg, progress=False, stop=_StopAt(150), checkpoint_every=10).run()
+    assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
+    assert main(["run", "--resume", str(part)]) == 0
+    _same(part, full)

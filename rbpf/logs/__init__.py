@@ -35,7 +35,8 @@ def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, 
     """(maxRange, maxUrange) read off the first ``head_scans`` scans of a log.
 
     maxRange: the laser's stated maximum (ROBOTLASER), else the "no return" value when one value repeats
-    at the top of the readings (81.83, 81.91, 50.0, 32.767 are all seen), else just above the largest reading.
+    at the top of the readings (81.83, 81.91, 50.0, 32.767 are all seen; a few stray readings above it do not
+    count), else just above the largest reading.
     maxUrange: the largest real reading below maxRange, rounded up to the next metre, capped at maxRange.
     """
     reader = open_log(path, skip_bad_lines=skip_bad_lines, **source)
@@ -58,6 +59,13 @@ def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, 
         top = float(allr.max())
         frac = np.mean(allr >= top - 1e-3)
         max_range = top if frac >= 1e-3 else top + 0.01
+        if frac < 1e-3:
+            # a few stray readings far beyond the laser's reach must not hide its no-return value: the largest
+            # value that repeats often (>= 0.5 % of the readings) with almost nothing (< 0.1 %) above it
+            vals, counts = np.unique(allr, return_counts=True)
+            often = np.nonzero(counts >= 0.005 * allr.size)[0]
+            if often.size and counts[often[-1] + 1:].sum() < 1e-3 * allr.size:
+                max_range = float(vals[often[-1]])
     real = allr[allr < max_range - 1e-3]
     max_urange = min(max_range, float(math.ceil(real.max()))) if real.size else max_range
     return max_range, max_urange
