@@ -190,3 +190,19 @@ def test_odometry_that_does_reverse_is_read_unchanged(tmp_path):
     b = np.array([s.odom for s in open_log(good, reverse_fix=False)])
     assert np.array_equal(a, b)
     assert a[-1, 0] == pytest.approx(0.5, abs=0.011)
+
+
+def test_odometry_gap_is_bridged_and_counted(tmp_path):
+    # ODOM at 10 Hz, then nothing for 4 s: a scan inside the gap gets the pose interpolated across it,
+    # counted as such; the scans around it are interpolated as usual
+    lines = [f"ODOM {0.1 * k:.3f} 0 0 0 0 0 {10 + 0.1 * k:.6f} h 0\n" for k in range(11)]
+    lines += [_flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "10.550000"),
+              _flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "13.000000")]
+    lines += [f"ODOM {3.0 + 0.1 * k:.3f} 0 0 0 0 0 {15 + 0.1 * k:.6f} h 0\n" for k in range(11)]
+    lines += [_flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), "15.550000")]
+    r = open_log(_write(tmp_path, "".join(lines)), odom_source="odom")
+    scans = list(r)
+    # x = 1.0 at 11 s and 3.0 at 15 s: 2.0 at 13 s
+    np.testing.assert_allclose([s.odom[0] for s in scans], [0.55, 2.0, 3.55], atol=1e-9)
+    assert r.stats.odom_source["ODOM interpolated across a gap"] == 1
+    assert r.stats.odom_source["ODOM interpolated"] == 2
