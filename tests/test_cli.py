@@ -53,3 +53,19 @@ def test_unwritable_output_folder(tmp_path, capsys):
 def test_resume_without_checkpoint(tmp_path, capsys):
     assert main(["run", "--resume", str(tmp_path)]) == 2
     assert "no checkpoint to resume from" in capsys.readouterr().err
+
+
+def test_unreadable_log(tmp_path, capsys, monkeypatch):
+    # (as root no file is unreadable, so the permission error is raised where the reader opens the file)
+    import rbpf.logs.carmen as carmen
+
+    log = tmp_path / "locked.clf"
+    log.write_text("ODOM 0 0 0 0 0 0 1.0 h 1.0\n")
+
+    def denied(path, mode="r", *a, **k):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(carmen, "open", denied, raising=False)
+    assert main(["run", str(log), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"rbpf run: error: {log}: cannot open: Permission denied"]
