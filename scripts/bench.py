@@ -7,6 +7,12 @@ measured separately as (cold-cache wall - warm-cache wall) of one small run. Pri
 
     python scripts/bench.py ../shared/datasets/intel/intel.clf --particles 1 10 30 100 300 \
         --relations ../shared/datasets/intel/intel.relations --linearUpdate 0.5 --angularUpdate 0.5
+
+--set KEY=VALUE changes a configuration key in every run; --variant KEY=VALUE[,KEY=VALUE...] (repeatable)
+runs every particle count once per variant, one after the other, so that variants are compared within one
+run of the machine (its speed drifts by up to 1.6x over an hour):
+
+    python scripts/bench.py LOG --particles 30 --variant tileShift=5 --variant tileShift=4
 """
 
 from __future__ import annotations
@@ -54,19 +60,29 @@ def run_child(log, out, config, relations=None, env=None):
     return json.loads(line[6:])
 
 
-HEADER = (f"{'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
+HEADER = (f"{'variant':<16} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
           f"{'match':>6} {'prop':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
 
 
 def _row(r) -> str:
     st = r["stages_s"]
     e = r.get("eval", {})
-    return (f"{r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
+    return (f"{r.get('variant', ''):<16.16} {r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
             f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
             f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('matching', 0):>6.1f} "
             f"{st.get('proposal', 0):>6.1f} {st.get('mapping', 0):>6.1f} {st.get('resampling', 0):>6.1f} "
             f"{st.get('outputs', 0):>6.1f} {e.get('trans_mean', float('nan')):>7.4f} "
             f"{e.get('rot_mean', float('nan')):>7.3f}")
+
+
+def _assignments(items) -> dict:
+    out = {}
+    for it in items:
+        key, sep, value = it.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"bench: expected KEY=VALUE, got {it!r}")
+        out[key.strip()] = value.strip()
+    return out
 
 
 def main(argv=None) -> int:
@@ -79,8 +95,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-compile", action="store_true", help="skip the cold/warm JIT measurement")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a configuration key")
+    ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,...]",
+                    help="run each particle count once per variant")
     a = ap.parse_args(argv)
     base = {"linearUpdate": a.linearUpdate, "angularUpdate": a.angularUpdate, "seed": a.seed}
+    base.update(_assignments(a.set))
+    variants = [(v, _assignments(v.split(","))) for v in a.variant] or [("", {})]
     rows = []
     result = {"log": a.log, "config": base, "runs": rows}
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,13 +119,15 @@ def main(argv=None) -> int:
         run_child(a.log, os.path.join(tmp, "warmup"), {"particles": 1, **base})  # fill the cache for this log
         print(HEADER, flush=True)
         for n in a.particles:
-            r = run_child(a.log, os.path.join(tmp, f"p{n}"), {"particles": n, **base}, a.relations)
-            r["particles"] = n
-            rows.append(r)
-            print(_row(r), flush=True)          # each row as it is measured; a long run loses nothing
-            if a.json:
-                with open(a.json, "w") as f:
-                    json.dump(result, f, indent=2)
+            for i, (label, extra) in enumerate(variants):
+                r = run_child(a.log, os.path.join(tmp, f"p{n}-{i}"), {"particles": n, **base, **extra}, a.relations)
+                r["particles"] = n
+                r["variant"] = label
+                rows.append(r)
+                print(_row(r), flush=True)          # each row as it is measured; a long run loses nothing
+                if a.json:
+                    with open(a.json, "w") as f:
+                        json.dump(result, f, indent=2)
     return 0
 
 
