@@ -64,7 +64,7 @@ class Config:
     lPrior: float = 0.0
     lMin: float = -2.0
     lMax: float = 3.5
-    noHitStop: bool = True              # a no-return ray stops clearing at the first cell held occupied
+    noHitStop: bool = True              # a no-return ray clears no log-odds past the first occupied cell
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
     odomSource: str = "line"            # CARMEN: "line" (the laser lines' own odometry; "auto" = "line"),
                                         # "odom" (ODOM lines interpolated at each scan's time)

@@ -31,12 +31,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from rbpf.outputs import OCCUPIED_THRESH
 from rbpf.raycast import max_cells, ray_cells
 from scanmatch.tiles import HITS, LO, SX, SY, VISITS
 
 
-OCCUPIED_P = 0.65                              # a cell is occupied from this probability on (the map files' too)
-STOP_LO = math.log(OCCUPIED_P / (1.0 - OCCUPIED_P))
+# no-return rays stop at cells the map files call occupied
+STOP_LO = math.log(OCCUPIED_THRESH / (1.0 - OCCUPIED_THRESH))
 
 
 class SensorModel(NamedTuple):
@@ -47,7 +48,7 @@ class SensorModel(NamedTuple):
     l_max: float = 3.5
     max_range: float = 80.0   # readings at or above: no hit
     max_urange: float = 80.0  # rays are cut here
-    no_hit_stop: bool = True  # a no-return ray clears no log-odds past the first occupied cell (p >= OCCUPIED_P)
+    no_hit_stop: bool = True  # a no-return ray clears no log-odds past the first occupied cell
 
 
 @njit(cache=True, inline="always")
@@ -136,8 +137,8 @@ def _set_has(keys, used, key):
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free, l_0, l_min, l_max,
-               nbuf, stop_lo):
+def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free, l_0, l_min,
+               l_max, nbuf, stop_lo):
     m = (1 << shift) - 1
     inv = 1.0 / res
     d_occ = l_occ - l_0

@@ -13,7 +13,6 @@ import zlib
 import numpy as np
 
 from rbpf.errors import OutputError
-from rbpf.mapper import OCCUPIED_P
 
 
 def ensure_dir(path) -> str:
@@ -72,7 +71,7 @@ def write_npy(path, arr) -> None:
 
 
 # ---- maps ------------------------------------------------------------------------------------------
-OCCUPIED_THRESH = OCCUPIED_P
+OCCUPIED_THRESH = 0.65   # also where the mapper stops no-return rays (rbpf.mapper.STOP_LO)
 FREE_THRESH = 0.196
 
 

@@ -54,7 +54,8 @@ def _cases(tmp: str) -> list:
         ("non-numeric token", [put("nonnum.clf", laser(nonnum))]),
         ("NaN in a pose", [put("nan.clf", head + " ".join(nan_odom) + "\n")]),
         ("inf in a pose", [put("inf.clf", head + " ".join(inf_odom) + "\n")]),
-        ("bytes that are not UTF-8", [put("utf.clf", (head + "ODOM 1 2 3 \xff\xfe 0 0 1.0 h 1.0\n").encode("latin-1"))]),
+        ("bytes that are not UTF-8",
+         [put("utf.clf", (head + "ODOM 1 2 3 \xff\xfe 0 0 1.0 h 1.0\n").encode("latin-1"))]),
         ("gzip file cut short", [put("cut.clf.gz", gz[:len(gz) // 2])]),
         ("empty file", [put("empty.clf", "")]),
         ("no laser messages (odometry only)", [put("odom_only.clf", "".join(ln for ln in lines[:200]
