@@ -4,8 +4,8 @@ exit code and its one line on stderr, without and with --skip-bad-lines.
 
     python scripts/bad_inputs.py
 
-The damaged logs are the bundled sample's first lines with its first laser line damaged as named (made in a
-temporary folder). The tests assert the same behaviour case by case (tests/test_carmen.py, tests/test_cli.py,
+The damaged logs are the bundled sample's first 300 lines with one line damaged as named (its first laser
+line, or an odometry line in its place; made in a temporary folder). The tests assert the same behaviour case by case (tests/test_carmen.py, tests/test_cli.py,
 tests/test_fuzz.py); this script shows what a user sees.
 """
 
@@ -25,6 +25,7 @@ def _cases(tmp: str) -> list:
         lines = f.read().splitlines(True)
     las = next(i for i, ln in enumerate(lines) if ln.startswith("FLASER"))
     head = "".join(lines[:las])
+    rest = "".join(lines[las + 1:las + 300])      # good lines after the damaged one, to read on with
     tok = lines[las].split()
     odom = next(ln for ln in lines if ln.startswith("ODOM")).split()
 
@@ -35,7 +36,7 @@ def _cases(tmp: str) -> list:
         return p
 
     def laser(t):
-        return head + " ".join(t) + "\n"
+        return head + " ".join(t) + "\n" + rest
 
     count = list(tok)
     count[1] = str(int(tok[1]) + 5)
@@ -47,15 +48,15 @@ def _cases(tmp: str) -> list:
     os.makedirs(os.path.join(tmp, "adir"), exist_ok=True)
     put("a_file", "x")
     return [
-        ("truncated laser line", [put("trunc.clf", head + lines[las][:len(lines[las]) // 2] + "\n")]),
+        ("truncated laser line", [put("trunc.clf", head + lines[las][:len(lines[las]) // 2] + "\n" + rest)]),
         ("missing fields", [put("missing.clf", laser(tok[:-4]))]),
         ("extra fields", [put("extra.clf", laser(tok + ["1", "2", "3"]))]),
         ("beam count disagreeing with the readings", [put("count.clf", laser(count))]),
         ("non-numeric token", [put("nonnum.clf", laser(nonnum))]),
-        ("NaN in a pose", [put("nan.clf", head + " ".join(nan_odom) + "\n")]),
-        ("inf in a pose", [put("inf.clf", head + " ".join(inf_odom) + "\n")]),
+        ("NaN in a pose", [put("nan.clf", head + " ".join(nan_odom) + "\n" + rest)]),
+        ("inf in a pose", [put("inf.clf", head + " ".join(inf_odom) + "\n" + rest)]),
         ("bytes that are not UTF-8",
-         [put("utf.clf", (head + "ODOM 1 2 3 \xff\xfe 0 0 1.0 h 1.0\n").encode("latin-1"))]),
+         [put("utf.clf", (head + "ODOM 1 2 3 \xff\xfe 0 0 1.0 h 1.0\n" + rest).encode("latin-1"))]),
         ("gzip file cut short", [put("cut.clf.gz", gz[:len(gz) // 2])]),
         ("empty file", [put("empty.clf", "")]),
         ("no laser messages (odometry only)", [put("odom_only.clf", "".join(ln for ln in lines[:200]
