@@ -171,7 +171,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 j = bj[c]
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
                 if _set_has(keys, used, _key(i, j)):
-                    blocked = blocked or (noret[b] and stop_lo < math.inf)
+                    blocked = blocked or noret[b]
                     continue
                 # a no-return ray meeting a cell the map holds as occupied: more likely a return the laser
                 # missed (a dark or shiny surface, a dropout) than a way through the wall; from there on it
@@ -212,11 +212,11 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     grids.ensure_bounds(xs.min(), ys.min(), xs.max(), ys.max())
     grids.make_writable(which, lx, ly, ex, ey)
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
-    noret = np.isfinite(ranges) & (ranges >= model.max_range)   # no return (not a return beyond maxUrange)
+    # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
+    noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
     _integrate(grids.pool, grids.tables, which, grids.tox, grids.toy, grids.tile_shift, grids.resolution,
                lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
-               float(model.l_min), float(model.l_max), nbuf,
-               STOP_LO if model.no_hit_stop else math.inf)
+               float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 
 
 def probability(lo: np.ndarray) -> np.ndarray:
