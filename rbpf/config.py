@@ -35,6 +35,7 @@ class Config:
     lstep: float = 0.05                 # initial linear step of the hill climb (m)
     astep: float = 0.05                 # initial angular step (rad)
     iterations: int = 5                 # step halvings
+    coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
@@ -94,6 +95,7 @@ class Config:
             ("sigma", self.sigma > 0, "must be > 0"),
             ("ogain", self.ogain > 0, "must be > 0"),
             ("lskip", self.lskip >= 0, "must be >= 0"),
+            ("coarseSkip", self.coarseSkip >= 0, "must be >= 0"),
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),

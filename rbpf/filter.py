@@ -33,7 +33,7 @@ from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.paths import PathTree
 from rbpf.resample import neff, normalized, systematic
 from scanmatch.optimize import hill_climb
-from scanmatch.score import score_pose, used_beams
+from scanmatch.score import loglik_offsets, score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
 TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever the number of particles
@@ -41,7 +41,7 @@ TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever t
 
 @njit(cache=True, parallel=True)
 def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma,
-           lstep, astep, iterations):
+           lstep, astep, iterations, coarse):
     n = moved.shape[0]
     mode = np.empty_like(moved)
     score = np.empty(n)
@@ -49,7 +49,7 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
     for k in prange(n):
         x, y, t, s, e = hill_climb(pool, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
                                    mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD,
-                                   lstep, astep, iterations)
+                                   lstep, astep, iterations, coarse)
         mode[k, 0] = x
         mode[k, 1] = y
         mode[k, 2] = motion.wrap(t)
@@ -79,15 +79,16 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
             good = lpm > -0.5 * gate * gate
         if good:
             a = np.empty(nk)
+            # the scan's log-likelihood at every pose of the grid (one pass over the beams)
+            loglik_offsets(pool, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets, mount,
+                           bx, by, fx, fy, kernel, occ_thr, lsigma, NULL_LIKELIHOOD, a)
             for j in range(nk):
                 qx = mode[k, 0] + offsets[j, 0]
                 qy = mode[k, 1] + offsets[j, 1]
                 qt = mode[k, 2] + offsets[j, 2]
-                ll = score_pose(pool, table, tox, toy, shift, res, qx, qy, qt, mount, bx, by, fx, fy, kernel,
-                                occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
                 lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, i0, i1, i2,
                                         srr, srt, str_, stt, mm)
-                a[j] = ll + lp
+                a[j] += lp
             amax = a.max()
             w = np.exp(a - amax)
             sw = w.sum()
@@ -186,7 +187,7 @@ class ParticleFilter:
             g = self.grids
             mode, score, _ = _match(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved, mount,
                                     bx, by, fx, fy, cfg.kernelSize, cfg.fullnessThreshold, cfg.sigma, cfg.lsigma,
-                                    cfg.lstep, cfg.astep, cfg.iterations)
+                                    cfg.lstep, cfg.astep, cfg.iterations, cfg.coarseSkip + 1)
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,

@@ -257,8 +257,62 @@ def compose_trajectory(update_scans, update_poses, odom):
     return out
 
 
-def map_along(log, cfg, poses, skip_bad_lines=False):
-    """One map with every scan of the log (read order) integrated at ``poses[k]``."""
+SCAN_CACHE_BYTES = 512 << 20   # the beams a run keeps for the steps after the filter (Intel: 10 MB)
+
+
+class ScanCache:
+    """The beams of every scan a run has read (float32 ranges, each distinct angle array once), so that the
+    steps after the filter (final map, refinement) need not parse the log again. Past ``budget`` bytes it
+    gives up (``full``) and those steps read the log."""
+
+    def __init__(self, budget: int | None = None):
+        self.budget = SCAN_CACHE_BYTES if budget is None else budget
+        self.nbytes = 0
+        self.full = False
+        self.items = []
+        self._angles = None
+
+    def add(self, scan) -> None:
+        if self.full:
+            return
+        a = scan.angles
+        if self._angles is None or self._angles.shape != a.shape or not np.array_equal(self._angles, a):
+            self._angles = np.array(a, dtype=np.float64)
+            self.nbytes += self._angles.nbytes
+        r = np.asarray(scan.ranges, dtype=np.float32)
+        self.nbytes += r.nbytes + 64
+        if self.nbytes > self.budget:
+            self.full = True
+            self.items = []
+            return
+        self.items.append(_Beams(r, self._angles, np.asarray(scan.laser_pose, dtype=np.float64)))
+
+
+class _Beams:
+    __slots__ = ("ranges", "angles", "laser_pose")
+
+    def __init__(self, ranges, angles, laser_pose):
+        self.ranges = ranges
+        self.angles = angles
+        self.laser_pose = laser_pose
+
+
+def _scan_source(scans, cfg, skip_bad_lines):
+    """An iterable of scans: ``scans`` itself, or the log it names read anew."""
+    if isinstance(scans, (str, os.PathLike)):
+        return open_log(scans, skip_bad_lines=skip_bad_lines, **cfg.source_options())
+    return scans
+
+
+def _subset(scans, which, cfg, skip_bad_lines):
+    """The scans with the (increasing) indices ``which``."""
+    want = set(int(k) for k in which)
+    return [s for k, s in enumerate(_scan_source(scans, cfg, skip_bad_lines)) if k in want]
+
+
+def map_along(scans, cfg, poses, skip_bad_lines=False):
+    """One map with every scan (a log path, read in order, or an iterable of scans) integrated at
+    ``poses[k]``."""
     from rbpf.grid import GridSet
     from rbpf.mapper import integrate_scan
 
@@ -266,21 +320,33 @@ def map_along(log, cfg, poses, skip_bad_lines=False):
     model = sensor_model(cfg)
     which = np.zeros(1, dtype=np.int64)
     poses = np.asarray(poses, dtype=np.float64)
-    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())):
+    for k, scan in enumerate(_scan_source(scans, cfg, skip_bad_lines)):
         if k >= poses.shape[0]:
             break
         integrate_scan(grids, which, poses[k][None], scan.laser_pose, scan.ranges, scan.angles, model)
     return grids
 
 
-def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
+# refinement climbs: one beam in 4 while the score is smoothed (Intel: 0.0218 m as with every beam, 20 % faster)
+REFINE_COARSE = 4
+
+
+def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
-    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose."""
+    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose.
+
+    The start is a pose the filter has matched already (to a few centimetres on Intel), so the climb starts
+    at half the filter's steps with one halving fewer: the same finest step, a third fewer evaluations
+    (Intel: 0.0216 m against 0.0218 m for the filter's steps)."""
     from rbpf.refine import refine_batch
     from scanmatch.score import used_beams
 
     out = traj.copy()
     rows = []
+    if cfg.iterations >= 1:
+        lstep, astep, iterations = 0.5 * cfg.lstep, 0.5 * cfg.astep, cfg.iterations - 1
+    else:
+        lstep, astep, iterations = cfg.lstep, cfg.astep, cfg.iterations
 
     def flush(rows):
         if not rows:
@@ -299,11 +365,11 @@ def refine_trajectory(grids, log, traj, cfg, model, skip_bad_lines=False, batch:
             mounts[q] = mount
         new = refine_batch(grids.pool, grids.tables[0], grids.tox, grids.toy, grids.tile_shift, grids.resolution,
                            np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts, cfg.kernelSize,
-                           cfg.fullnessThreshold, cfg.sigma, cfg.lsigma, cfg.lstep, cfg.astep, cfg.iterations,
-                           cfg.minimumScore)
+                           cfg.fullnessThreshold, cfg.sigma, cfg.lsigma, lstep, astep, iterations,
+                           cfg.minimumScore, REFINE_COARSE)
         out[idx] = new
 
-    for k, scan in enumerate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())):
+    for k, scan in enumerate(_scan_source(scans, cfg, skip_bad_lines)):
         if k >= out.shape[0]:
             break
         rows.append((k, used_beams(scan.ranges, scan.angles, model.max_range, model.max_urange, cfg.lskip,
@@ -392,6 +458,7 @@ class RunJob:
                                           **self.cfg.source_options()), cfg)
         bar = Progress("run", self.progress)
         stamps, odom = [], []
+        cache = ScanCache()
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
         last_k = start - 1
         t_read = 0.0
@@ -406,6 +473,7 @@ class RunJob:
             if k < start:                       # resuming: replay the deterministic checks, no filtering
                 stamps.append(scan.stamp_str)
                 odom.append(scan.odom)
+                cache.add(scan)
                 continue
             last_k = k
             if due:
@@ -422,6 +490,7 @@ class RunJob:
                     self._checkpoint(pf, k + 1, history)
             stamps.append(scan.stamp_str)
             odom.append(scan.odom)
+            cache.add(scan)
             t = time.perf_counter()
         if self.stop:
             # keep what was computed: the outputs are written for the scans processed so far, and a
@@ -434,7 +503,8 @@ class RunJob:
         if hasattr(reader, "seconds"):            # kiss-icp odometry (inside the read time)
             pf.times["odometry"] = reader.seconds
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(neffs),
-                "scores": np.array(scores), "stats": reader.stats, "ancestors": ancestors, "jumps": jumps.jumps}
+                "scores": np.array(scores), "stats": reader.stats, "ancestors": ancestors, "jumps": jumps.jumps,
+                "scans": self.log if cache.full else cache.items}
 
     def _checkpoint(self, pf, next_scan, history):
         from rbpf import checkpoint
@@ -463,7 +533,7 @@ class RunJob:
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)
         last = int(upd_scans[-1])
-        for k, scan in enumerate(open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())):
+        for k, scan in enumerate(_scan_source(st["scans"], cfg, self.skip_bad_lines)):
             if k > last:
                 break
             p = pose_of.get(k)
@@ -475,10 +545,11 @@ class RunJob:
             # beside the refined ones
             write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
             t1 = time.perf_counter()
-            # round 1 against the final map; round 2 against the map of every scan at its refined pose
-            traj = refine_trajectory(grids, self.log, traj, cfg, model, self.skip_bad_lines)
-            every = map_along(self.log, cfg, traj, self.skip_bad_lines)
-            traj = refine_trajectory(every, self.log, traj, cfg, model, self.skip_bad_lines)
+            # round 1 against the final map; round 2 against the final map's scans at their refined poses
+            # (against the map of every scan at its refined pose: the same 0.0218 m on Intel, 5 s slower)
+            traj = refine_trajectory(grids, st["scans"], traj, cfg, model, self.skip_bad_lines)
+            again = map_along(_subset(st["scans"], upd_scans, cfg, self.skip_bad_lines), cfg, traj[upd_scans])
+            traj = refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
         prob, origin = dense_map(grids, 0, cfg.mapModel)

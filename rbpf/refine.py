@@ -10,7 +10,7 @@ from scanmatch.optimize import hill_climb
 
 @njit(cache=True, parallel=True)
 def refine_batch(pool, table, tox, toy, shift, res, starts, mounts, bx, by, fx, fy, counts, kernel, occ_thr,
-                 sigma, lsigma, lstep, astep, iterations, min_score):
+                 sigma, lsigma, lstep, astep, iterations, min_score, coarse):
     """Hill climb each scan q (beams bx[q, :counts[q]], ...) from starts[q] on one map; keep the start when
     the match fails or moves further than 0.3 m / 0.2 rad."""
     s = starts.shape[0]
@@ -21,7 +21,7 @@ def refine_batch(pool, table, tox, toy, shift, res, starts, mounts, bx, by, fx, 
             continue
         x, y, t, sc, _ = hill_climb(pool, table, tox, toy, shift, res, starts[q, 0], starts[q, 1], starts[q, 2],
                                     mounts[q], bx[q, :n], by[q, :n], fx[q, :n], fy[q, :n], kernel, occ_thr,
-                                    sigma, lsigma, NULL_LIKELIHOOD, lstep, astep, iterations)
+                                    sigma, lsigma, NULL_LIKELIHOOD, lstep, astep, iterations, coarse)
         dt = (t - starts[q, 2] + math.pi) % (2.0 * math.pi) - math.pi
         if sc > min_score and math.hypot(x - starts[q, 0], y - starts[q, 1]) < 0.3 and abs(dt) < 0.2:
             out[q, 0] = x

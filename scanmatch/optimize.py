@@ -9,18 +9,28 @@ ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 @njit(cache=True)
 def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
-               lsigma, null_lik, lstep, astep, iterations):
+               lsigma, null_lik, lstep, astep, iterations, coarse=1):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
     raises the score, else halve the steps, ``iterations`` times.
 
     While the steps are large the score is smoothed: its sigma is max(sigma, ANNEAL * step), so the first
-    rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. Returns
-    (x, y, th, score at sigma, evaluations).
+    rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. While it is
+    smoothed, one beam in ``coarse`` is enough to find the way (the wide score varies slowly from beam to
+    beam); the rounds at the sharp peak use every beam. Returns (x, y, th, score at sigma, evaluations).
     """
     ld = lstep
     ad = astep
     s_eff = max(sigma, ANNEAL * ld)
-    cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr,
+    # the beams of the smoothed rounds
+    if coarse > 1 and s_eff > sigma:
+        cbx = bx[::coarse].copy()
+        cby = by[::coarse].copy()
+        cfx = fx[::coarse].copy()
+        cfy = fy[::coarse].copy()
+    else:
+        cbx, cby, cfx, cfy = bx, by, fx, fy
+    ubx, uby, ufx, ufy = (cbx, cby, cfx, cfy) if s_eff > sigma else (bx, by, fx, fy)
+    cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, ubx, uby, ufx, ufy, kernel, occ_thr,
                      s_eff, lsigma, null_lik)[0]
     evals = 1
     refinement = 0
@@ -46,7 +56,7 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                 pt += ad
             else:
                 pt -= ad
-            s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, bx, by, fx, fy, kernel,
+            s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, ubx, uby, ufx, ufy, kernel,
                            occ_thr, s_eff, lsigma, null_lik)[0]
             evals += 1
             if s > cur:
@@ -67,7 +77,9 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
         s_new = max(sigma, ANNEAL * ld)
         if s_new != s_eff:
             s_eff = s_new
-            cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel,
+            if s_eff <= sigma:
+                ubx, uby, ufx, ufy = bx, by, fx, fy
+            cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
                              occ_thr, s_eff, lsigma, null_lik)[0]
             evals += 1
     if s_eff != sigma:

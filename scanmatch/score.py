@@ -110,3 +110,153 @@ def used_beams(ranges, angles, max_range, max_urange, lskip, res):
     back = np.maximum(r - math.sqrt(2.0) * res, 0.0)
     return (np.ascontiguousarray(r * ca), np.ascontiguousarray(r * sa),
             np.ascontiguousarray(back * ca), np.ascontiguousarray(back * sa))
+
+
+PATCH = 12   # cells a side of the neighbourhood :func:`loglik_offsets` reads once per beam
+
+
+@njit(cache=True)
+def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel, occ_thr,
+                   lsigma, null_lik, out):
+    """``out[j]`` = the log-likelihood of :func:`score_pose` at pose (x, y, th) + offsets[j], for all j at once.
+
+    The poses are close together (the improved proposal's grid around the mode), so each beam's end points
+    for all of them fall in a few cells: the cells around them are read from the map once per beam (their
+    occupancy and mean hit point, into a small patch) and every pose's nearest-cell search runs on the patch.
+    The arithmetic is score_pose's, in the same order, so the results are the same to the bit; a beam whose
+    end points spread too far for the patch is evaluated pose by pose."""
+    nj = offsets.shape[0]
+    nb = bx.shape[0]
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    nohit = null_lik / lsigma
+    kl = 1.0 / lsigma
+    lxs = np.empty(nj)
+    lys = np.empty(nj)
+    cls = np.empty(nj)
+    sls = np.empty(nj)
+    for j in range(nj):
+        qx = x + offsets[j, 0]
+        qy = y + offsets[j, 1]
+        qt = th + offsets[j, 2]
+        c = math.cos(qt)
+        s = math.sin(qt)
+        lxs[j] = qx + c * mount[0] - s * mount[1]
+        lys[j] = qy + s * mount[0] + c * mount[1]
+        lt = qt + mount[2]
+        cls[j] = math.cos(lt)
+        sls[j] = math.sin(lt)
+        out[j] = 0.0
+    exs = np.empty(nj)
+    eys = np.empty(nj)
+    ies = np.empty(nj, dtype=np.int64)
+    jes = np.empty(nj, dtype=np.int64)
+    dis = np.empty(nj, dtype=np.int64)
+    djs = np.empty(nj, dtype=np.int64)
+    occ = np.zeros((PATCH, PATCH), dtype=np.uint8)   # 2: hits / visits > occ_thr, 1: = occ_thr, 0: below
+    pmx = np.zeros((PATCH, PATCH))
+    pmy = np.zeros((PATCH, PATCH))
+    for b in range(nb):
+        imin = jmin = 1 << 62
+        imax = jmax = -(1 << 62)
+        for j in range(nj):
+            cl = cls[j]
+            sl = sls[j]
+            ex = lxs[j] + cl * bx[b] - sl * by[b]
+            ey = lys[j] + sl * bx[b] + cl * by[b]
+            px = lxs[j] + cl * fx[b] - sl * fy[b]
+            py = lys[j] + sl * fx[b] + cl * fy[b]
+            ie = int(math.floor(ex * inv))
+            je = int(math.floor(ey * inv))
+            exs[j] = ex
+            eys[j] = ey
+            ies[j] = ie
+            jes[j] = je
+            dis[j] = int(math.floor(px * inv)) - ie
+            djs[j] = int(math.floor(py * inv)) - je
+            imin = min(imin, ie + min(dis[j], 0))
+            imax = max(imax, ie + max(dis[j], 0))
+            jmin = min(jmin, je + min(djs[j], 0))
+            jmax = max(jmax, je + max(djs[j], 0))
+        # the patch: every window cell and every back cell of every pose
+        i0 = imin - kernel
+        j0 = jmin - kernel
+        if imax + kernel - i0 + 1 <= PATCH and jmax + kernel - j0 + 1 <= PATCH:
+            wi = imax + kernel - i0 + 1
+            wj = jmax + kernel - j0 + 1
+            for a in range(wi):
+                for bb in range(wj):
+                    i = i0 + a
+                    jj = j0 + bb
+                    occ[a, bb] = 0
+                    t = tile_of(table, tox, toy, shift, i, jj)
+                    if t < 0:
+                        continue
+                    v = pool[t, jj & m, i & m, VISITS]
+                    if v <= 0.0:
+                        continue
+                    h = pool[t, jj & m, i & m, HITS]
+                    if h / v <= occ_thr:
+                        # the back-cell test is ">= occ_thr": a cell at exactly occ_thr blocks but is no match
+                        if h / v >= occ_thr:
+                            occ[a, bb] = 1
+                        continue
+                    occ[a, bb] = 2
+                    pmx[a, bb] = i * res + pool[t, jj & m, i & m, SX] / h
+                    pmy[a, bb] = jj * res + pool[t, jj & m, i & m, SY] / h
+            for j in range(nj):
+                ex = exs[j]
+                ey = eys[j]
+                best = math.inf
+                for xx in range(-kernel, kernel + 1):
+                    for yy in range(-kernel, kernel + 1):
+                        a = ies[j] + xx - i0
+                        bb = jes[j] + yy - j0
+                        if occ[a, bb] != 2:
+                            continue
+                        if occ[a + dis[j], bb + djs[j]] != 0:
+                            continue
+                        d2 = (ex - pmx[a, bb]) * (ex - pmx[a, bb]) + (ey - pmy[a, bb]) * (ey - pmy[a, bb])
+                        if d2 < best:
+                            best = d2
+                if best < math.inf:
+                    out[j] += -best * kl
+                else:
+                    out[j] += nohit
+        else:
+            for j in range(nj):
+                out[j] += _beam_loglik(pool, table, tox, toy, shift, res, inv, m, exs[j], eys[j], ies[j], jes[j],
+                                       dis[j], djs[j], kernel, occ_thr, kl, nohit)
+
+
+@njit(cache=True)
+def _beam_loglik(pool, table, tox, toy, shift, res, inv, m, ex, ey, ie, je, di, dj, kernel, occ_thr, kl, nohit):
+    best = math.inf
+    for xx in range(-kernel, kernel + 1):
+        for yy in range(-kernel, kernel + 1):
+            i = ie + xx
+            j = je + yy
+            t = tile_of(table, tox, toy, shift, i, j)
+            if t < 0:
+                continue
+            v = pool[t, j & m, i & m, VISITS]
+            if v <= 0.0:
+                continue
+            h = pool[t, j & m, i & m, HITS]
+            if h / v <= occ_thr:
+                continue
+            i2 = i + di
+            j2 = j + dj
+            t2 = tile_of(table, tox, toy, shift, i2, j2)
+            if t2 >= 0:
+                v2 = pool[t2, j2 & m, i2 & m, VISITS]
+                if v2 > 0.0 and pool[t2, j2 & m, i2 & m, HITS] / v2 >= occ_thr:
+                    continue
+            mx = i * res + pool[t, j & m, i & m, SX] / h
+            my = j * res + pool[t, j & m, i & m, SY] / h
+            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+            if d2 < best:
+                best = d2
+    if best < math.inf:
+        return -best * kl
+    return nohit

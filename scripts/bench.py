@@ -23,6 +23,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 CHILD = r"""
 import json, os, resource, sys, time
@@ -48,6 +49,21 @@ for s in open_log(args["log"]):
 out["log_duration_s"] = last - first
 print("BENCH " + json.dumps(out))
 """
+
+
+def _log_head(src, dst, scans):
+    """The lines of log ``src`` up to its ``scans``-th laser line, written to ``dst``."""
+    import gzip
+
+    opener = gzip.open if src.endswith(".gz") else open
+    n = 0
+    with opener(src, "rt") as f, open(dst, "w") as g:
+        for line in f:
+            g.write(line)
+            if line.startswith(("FLASER", "ROBOTLASER1", "RAWLASER1")):
+                n += 1
+                if n >= scans:
+                    break
 
 
 def run_child(log, out, config, relations=None, env=None):
@@ -112,10 +128,18 @@ def main(argv=None) -> int:
             small = {"particles": 1, **base}
             cold = run_child(sample_log_path(), os.path.join(tmp, "cold"), small, env=cold_env)
             warm = run_child(sample_log_path(), os.path.join(tmp, "warm"), small, env=cold_env)
+            # the start-up cost with a warm cache: a whole `rbpf run` process on the sample's first scans
+            head = os.path.join(tmp, "head.clf")
+            _log_head(sample_log_path(), head, 20)
+            t = time.perf_counter()
+            tiny = run_child(head, os.path.join(tmp, "tiny"), small, env=cold_env)
+            start = time.perf_counter() - t
             result["jit"] = {"cold_wall_s": cold["wall_s"], "warm_wall_s": warm["wall_s"],
-                             "compile_s": cold["wall_s"] - warm["wall_s"], "warm_import_s": warm["import_s"]}
+                             "compile_s": cold["wall_s"] - warm["wall_s"], "warm_import_s": warm["import_s"],
+                             "warm_start_s": start, "warm_start_scans": tiny["scans"]}
             print(f"JIT: cold-cache run {cold['wall_s']:.1f} s, warm {warm['wall_s']:.1f} s -> compile "
-                  f"{cold['wall_s'] - warm['wall_s']:.1f} s; warm start (imports) {warm['import_s']:.2f} s")
+                  f"{cold['wall_s'] - warm['wall_s']:.1f} s; warm start: imports {warm['import_s']:.2f} s, a whole "
+                  f"`rbpf run` process on {tiny['scans']} scans {start:.2f} s")
         run_child(a.log, os.path.join(tmp, "warmup"), {"particles": 1, **base})  # fill the cache for this log
         print(HEADER, flush=True)
         for n in a.particles:

@@ -71,3 +71,21 @@ def test_resume_equals_uninterrupted_sample(tmp_path):
     assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
     _same(part, full)
+
+
+def test_kept_beams_equal_the_log_read_again(tmp_path, monkeypatch):
+    """The final map and the refinement read the beams the filter kept; with no room to keep them they read
+    the log again, and every output is the same."""
+    import rbpf.pipeline as P
+    from rbpf.config import Config
+
+    cfg = Config(particles=5, seed=2)
+    kept, again = tmp_path / "kept", tmp_path / "again"
+    P.RunJob(None, kept, cfg, progress=False).run()
+    monkeypatch.setattr(P, "SCAN_CACHE_BYTES", 0)
+    cache = P.ScanCache()
+    cache.add(next(iter(P.open_log(P.sample_log_path()))))
+    assert cache.full and not cache.items
+    P.RunJob(None, again, cfg, progress=False).run()
+    _same(kept, again)
+    assert (kept / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()

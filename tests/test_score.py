@@ -7,7 +7,7 @@ from rbpf.sim import raycast, world_segments
 from reference import integrate_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
 from scanmatch.optimize import hill_climb
-from scanmatch.score import score_pose, used_beams
+from scanmatch.score import loglik_offsets, score_pose, used_beams
 
 MODEL = SensorModel(max_range=30.0, max_urange=29.0)
 RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
@@ -48,17 +48,37 @@ def test_score_matches_reference():
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("coarse", [1, 4])
 @pytest.mark.parametrize("offset", [(0.12, -0.08, 0.04), (-0.15, 0.1, -0.05), (0.05, 0.15, 0.0)])
-def test_hill_climb_recovers_a_known_offset(offset):
+def test_hill_climb_recovers_a_known_offset(offset, coarse):
+    """The climb, with every beam or one in ``coarse`` while the score is smoothed, finds the true pose from
+    10-18 cm and 0-3 degrees off."""
     g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
     truth = np.array([6.0, 2.5, 0.1])
     r, a = _scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     start = truth + offset
     x, y, t, s, _ = hill_climb(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, start[0], start[1],
-                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5)
+                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5,
+                               coarse)
     assert np.hypot(x - truth[0], y - truth[1]) < 0.02
     assert abs(t - truth[2]) < 0.01
+    # the score returned is the full scan's, at the sharp sigma, at the pose returned
+    full = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, x, y, t, np.zeros(3), bx, by, fx, fy,
+                      1, 0.1, 0.05, 0.075, -0.5)[0]
+    assert s == full
+
+
+def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
+    """With the first step already at the sharp score (sigma >= 3 lstep), ``coarse`` changes nothing."""
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    truth = np.array([6.0, 2.5, 0.1])
+    r, a = _scan_at(truth)
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    s = truth + (0.03, -0.02, 0.01)
+    args = (g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy,
+            1, 0.1, 0.05, 0.075, -0.5, 0.0125, 0.0125, 3)
+    assert hill_climb(*args, 1) == hill_climb(*args, 4)
 
 
 def test_dense_field_against_brute_force():
@@ -78,3 +98,27 @@ def test_used_beams_rules():
     np.testing.assert_allclose(bx, [1.0, 5.0])
     bx, *_ = used_beams(np.arange(1.0, 11.0), np.zeros(10), 30.0, 29.0, 2, 0.05)
     np.testing.assert_allclose(bx, [3.0, 6.0, 9.0])
+
+
+@pytest.mark.parametrize("spread", [1.0, 40.0])
+def test_loglik_offsets_equal_score_pose_to_the_bit(spread):
+    """The proposal's grid of poses evaluated at once gives score_pose's log-likelihood at each pose, bit for
+    bit: the proposal's own grid (spread 1: the patch path) and one 40 times as wide (beams whose end points
+    leave the patch take the pose-by-pose path)."""
+    from rbpf.config import Config
+    from rbpf.filter import proposal_offsets
+
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    r, a = _scan_at((6.0, 2.5, 0.1))
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    offsets = proposal_offsets(Config()) * spread
+    mount = np.array([0.2, -0.1, 0.05])
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
+        got = np.empty(offsets.shape[0])
+        loglik_offsets(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], offsets, mount,
+                       bx, by, fx, fy, 1, 0.1, 0.075, -0.5, got)
+        want = [score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0] + o[0], p[1] + o[1],
+                           p[2] + o[2], mount, bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)[1] for o in offsets]
+        assert got.tolist() == want
