@@ -156,8 +156,8 @@ class GridSet:
     def _grow_pool(self, at_least: int) -> None:
         old = self.capacity
         new = max(int(old * 1.5) + 16, old + at_least)
-        pool = empty_pool(new, self.tile_shift)
-        pool[:old] = self.pool
+        pool = np.empty((new,) + self.pool.shape[1:], dtype=self.pool.dtype)   # tiles are set when allocated
+        _move_rows(self.pool, pool)
         self.pool = pool
         ref = np.zeros(new, dtype=np.int32)
         ref[:old] = self.ref
@@ -236,6 +236,49 @@ class GridSet:
         out = np.full((height, width), fill, dtype=np.float32)
         _copy_window(self.pool, self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, channel, out)
         return out
+
+
+def _move_rows(src: np.ndarray, dst: np.ndarray, chunk_bytes: int = 32 << 20) -> None:
+    """dst[:len(src)] = src, handing src's memory back to the system chunk by chunk as it is copied (src is
+    dropped afterwards), so that growing the pool costs one chunk of memory instead of the whole old pool."""
+    n = src.shape[0]
+    row = src[0].nbytes if n else 1
+    step = max(1, chunk_bytes // row)
+    release = _page_release()
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        dst[a:b] = src[a:b]
+        if release is not None:
+            release(src[a:b])
+
+
+def _page_release():
+    """A function that gives the whole pages of a C-contiguous array's memory back to the system
+    (madvise(MADV_DONTNEED) on Linux; later reads see zeros), or None where that is not available."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        import mmap as _mmap
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        madvise = libc.madvise
+        madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+        page = _mmap.PAGESIZE
+    except (OSError, AttributeError):
+        return None
+
+    def release(a: np.ndarray) -> None:
+        start = a.ctypes.data
+        end = start + a.nbytes
+        lo = -(-start // page) * page
+        hi = (end // page) * page
+        if hi > lo:
+            madvise(lo, hi - lo, 4)   # MADV_DONTNEED
+
+    return release
 
 
 @njit(cache=True, inline="always")

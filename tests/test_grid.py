@@ -67,3 +67,17 @@ def test_world_cell_roundtrip():
     x, y = g.cell_to_world(i, j)
     i2, j2 = g.world_to_cell(x, y)
     assert i2.tolist() == i.tolist() and j2.tolist() == j.tolist()
+
+
+def test_pool_growth_moves_every_tile():
+    """Growing the pool copies each tile (in chunks, handing the old memory back as it goes): the maps read
+    the same after as before, for chunks smaller than, equal to and larger than a tile."""
+    from rbpf.grid import _move_rows
+
+    rng = np.random.default_rng(1)
+    for chunk in (1, 4096, 20 * 1024, 1 << 30):
+        src = rng.random((37, 8, 8, 5)).astype(np.float32)
+        want = src.copy()
+        dst = np.empty((50, 8, 8, 5), dtype=np.float32)
+        _move_rows(src, dst, chunk_bytes=chunk)
+        np.testing.assert_array_equal(dst[:37], want)
