@@ -59,6 +59,7 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
         je = int(math.floor(ey * inv))
         di = int(math.floor(px * inv)) - ie
         dj = int(math.floor(py * inv)) - je
+        # the search of _nearest_d2, written out: called from here, even inlined, the climb ran 15-20 % slower
         best = math.inf
         for xx in range(-kernel, kernel + 1):
             for yy in range(-kernel, kernel + 1):
@@ -225,12 +226,18 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
                     out[j] += nohit
         else:
             for j in range(nj):
-                out[j] += _beam_loglik(pool, table, tox, toy, shift, res, inv, m, exs[j], eys[j], ies[j], jes[j],
-                                       dis[j], djs[j], kernel, occ_thr, kl, nohit)
+                best = _nearest_d2(pool, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
+                                   djs[j], kernel, occ_thr)
+                if best < math.inf:
+                    out[j] += -best * kl
+                else:
+                    out[j] += nohit
 
 
 @njit(cache=True)
-def _beam_loglik(pool, table, tox, toy, shift, res, inv, m, ex, ey, ie, je, di, dj, kernel, occ_thr, kl, nohit):
+def _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr):
+    """Squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit point of an occupied
+    cell in its window whose cell (di, dj) further on (toward the laser) is not occupied; inf when none."""
     best = math.inf
     for xx in range(-kernel, kernel + 1):
         for yy in range(-kernel, kernel + 1):
@@ -257,6 +264,4 @@ def _beam_loglik(pool, table, tox, toy, shift, res, inv, m, ex, ey, ie, je, di, 
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
-    if best < math.inf:
-        return -best * kl
-    return nohit
+    return best
