@@ -36,6 +36,8 @@ class Config:
     astep: float = 0.05                 # initial angular step (rad)
     iterations: int = 5                 # step halvings
     coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
+                                        # (3: matching 25 % faster, Intel the same over 3 seeds, but fr079
+                                        # seed 0 misaligned a stretch, 0.395 m: off by default)
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
