@@ -77,7 +77,7 @@ def run_child(log, out, config, relations=None, env=None):
 
 
 HEADER = (f"{'variant':<16} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
-          f"{'match':>6} {'prop':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
+          f"{'motion':>6} {'match':>6} {'prop':>6} {'wts':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
 
 
 def _row(r) -> str:
@@ -85,8 +85,9 @@ def _row(r) -> str:
     e = r.get("eval", {})
     return (f"{r.get('variant', ''):<16.16} {r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
             f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
-            f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('matching', 0):>6.1f} "
-            f"{st.get('proposal', 0):>6.1f} {st.get('mapping', 0):>6.1f} {st.get('resampling', 0):>6.1f} "
+            f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('motion', 0):>6.1f} {st.get('matching', 0):>6.1f} "
+            f"{st.get('proposal', 0):>6.1f} {st.get('weights', 0):>6.1f} {st.get('mapping', 0):>6.1f} "
+            f"{st.get('resampling', 0):>6.1f} "
             f"{st.get('outputs', 0):>6.1f} {e.get('trans_mean', float('nan')):>7.4f} "
             f"{e.get('rot_mean', float('nan')):>7.3f}")
 
