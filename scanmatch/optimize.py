@@ -21,15 +21,11 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
     ld = lstep
     ad = astep
     s_eff = max(sigma, ANNEAL * ld)
-    # the beams of the smoothed rounds
+    # the beams in use: one in ``coarse`` while the score is smoothed, every beam from the sharp rounds on
     if coarse > 1 and s_eff > sigma:
-        cbx = bx[::coarse].copy()
-        cby = by[::coarse].copy()
-        cfx = fx[::coarse].copy()
-        cfy = fy[::coarse].copy()
+        ubx, uby, ufx, ufy = bx[::coarse].copy(), by[::coarse].copy(), fx[::coarse].copy(), fy[::coarse].copy()
     else:
-        cbx, cby, cfx, cfy = bx, by, fx, fy
-    ubx, uby, ufx, ufy = (cbx, cby, cfx, cfy) if s_eff > sigma else (bx, by, fx, fy)
+        ubx, uby, ufx, ufy = bx, by, fx, fy
     cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, ubx, uby, ufx, ufy, kernel, occ_thr,
                      s_eff, lsigma, null_lik)[0]
     evals = 1
