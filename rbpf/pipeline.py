@@ -545,10 +545,14 @@ class RunJob:
             # beside the refined ones
             write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
             t1 = time.perf_counter()
-            # round 1 against the final map; round 2 against the final map's scans at their refined poses
-            # (against the map of every scan at its refined pose: the same 0.0218 m on Intel, 5 s slower)
-            traj = refine_trajectory(grids, st["scans"], traj, cfg, model, self.skip_bad_lines)
-            again = map_along(_subset(st["scans"], upd_scans, cfg, self.skip_bad_lines), cfg, traj[upd_scans])
+            # round 1: the final map's own scans against it, the scans between updates composed from them
+            # with odometry; round 2: every scan against the final map's scans at their refined poses.
+            # (Round 1 over every scan: 0.0218 m instead of 0.0222 m on Intel, 5 s slower; round 2 against
+            # the map of every scan: the same accuracy, 5 s slower.)
+            upd = _subset(st["scans"], upd_scans, cfg, self.skip_bad_lines)
+            refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines)
+            traj = compose_trajectory(upd_scans, refined, st["odom"])
+            again = map_along(upd, cfg, refined)
             traj = refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
