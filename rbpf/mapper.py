@@ -103,39 +103,6 @@ def _observe(pool, t, a, b, dl, l_min, l_max):
     pool[t, a, b, VISITS] += 1.0
 
 
-@njit(cache=True, inline="always")
-def _key(i, j):
-    return (i << 32) ^ (j & 0xFFFFFFFF)
-
-
-@njit(cache=True, inline="always")
-def _slot(key, mask):
-    h = (key * 0x9E3779B97F4A7C15) & 0x7FFFFFFFFFFFFFFF
-    return (h >> 17) & mask
-
-
-@njit(cache=True, inline="always")
-def _probe(keys, used, key):
-    """The slot holding ``key``, or the empty slot where it would go (linear probing)."""
-    mask = keys.shape[0] - 1
-    s = _slot(key, mask)
-    while used[s] and keys[s] != key:
-        s = (s + 1) & mask
-    return s
-
-
-@njit(cache=True)
-def _set_add(keys, used, key):
-    s = _probe(keys, used, key)
-    used[s] = True
-    keys[s] = key
-
-
-@njit(cache=True)
-def _set_has(keys, used, key):
-    return used[_probe(keys, used, key)]
-
-
 @njit(cache=True, parallel=True)
 def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free, l_0, l_min,
                l_max, nbuf, stop_lo):
@@ -144,20 +111,22 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
     d_occ = l_occ - l_0
     d_free = l_free - l_0
     nb = ex.shape[1]
-    cap = 16
-    while cap < 4 * nb:
-        cap *= 2
     for q in prange(which.shape[0]):
         k = which[q]
         bi = np.empty(nbuf, dtype=np.int64)
         bj = np.empty(nbuf, dtype=np.int64)
-        # the end cells of this scan's hits: other beams of the same scan do not clear them (a dense laser's
-        # grazing rays would otherwise wear walls away)
-        keys = np.empty(cap, dtype=np.int64)
-        used = np.zeros(cap, dtype=np.bool_)
+        # 1. the end cells of this scan's hits are marked (visits v stored as -(v + 1)): other beams of the same
+        # scan do not clear them (a dense laser's grazing rays would otherwise wear walls away). The tiles are
+        # this map's own (made writable along every ray), and the marks are undone in step 3.
         for b in range(nb):
             if hit[b] and ex[q, b] == ex[q, b]:
-                _set_add(keys, used, _key(int(math.floor(ex[q, b] * inv)), int(math.floor(ey[q, b] * inv))))
+                i = int(math.floor(ex[q, b] * inv))
+                j = int(math.floor(ey[q, b] * inv))
+                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+                v = pool[t, j & m, i & m, VISITS]
+                if v >= 0.0:
+                    pool[t, j & m, i & m, VISITS] = -(v + 1.0)
+        # 2. the free cells of every ray (the end cell of a hit excluded)
         for b in range(nb):
             x1 = ex[q, b]
             if x1 != x1:
@@ -170,7 +139,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 i = bi[c]
                 j = bj[c]
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                if _set_has(keys, used, _key(i, j)):
+                if pool[t, j & m, i & m, VISITS] < 0.0:
                     blocked = blocked or noret[b]
                     continue
                 # a no-return ray meeting a cell the map holds as occupied: more likely a return the laser
@@ -181,9 +150,21 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                     pool[t, j & m, i & m, VISITS] += 1.0
                 else:
                     _observe(pool, t, j & m, i & m, d_free, l_min, l_max)
-            if hit[b]:
-                i = bi[n - 1]
-                j = bj[n - 1]
+        # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
+        for b in range(nb):
+            if hit[b] and ex[q, b] == ex[q, b]:
+                i = int(math.floor(ex[q, b] * inv))
+                j = int(math.floor(ey[q, b] * inv))
+                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+                v = pool[t, j & m, i & m, VISITS]
+                if v < 0.0:
+                    pool[t, j & m, i & m, VISITS] = -v - 1.0
+        for b in range(nb):
+            x1 = ex[q, b]
+            if hit[b] and x1 == x1:
+                y1 = ey[q, b]
+                i = int(math.floor(x1 * inv))
+                j = int(math.floor(y1 * inv))
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
                 _observe(pool, t, j & m, i & m, d_occ, l_min, l_max)
                 pool[t, j & m, i & m, HITS] += 1.0
