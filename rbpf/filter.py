@@ -24,6 +24,7 @@ import math
 import time
 from collections import defaultdict
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -33,28 +34,33 @@ from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.paths import PathTree
 from rbpf.resample import neff, normalized, systematic
 from scanmatch.optimize import hill_climb
-from scanmatch.score import loglik_offsets, score_pose, used_beams
+from scanmatch.score import PatchSlots, loglik_offsets, score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
+CLIMB_GROUPS_PER_THREAD = 4   # particles' climbs run in this many groups per thread (for balance)
 TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever the number of particles
 
 
 @njit(cache=True, parallel=True)
 def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma,
-           lstep, astep, iterations, coarse):
+           lstep, astep, iterations, coarse, occ, mean, org):
+    """Each particle's hill climb on its own map; the particles in ``occ.shape[0]`` interleaved groups run in
+    parallel, each group with its own patch slot."""
     n = moved.shape[0]
     mode = np.empty_like(moved)
     score = np.empty(n)
     evals = np.empty(n, dtype=np.int64)
-    for k in prange(n):
-        x, y, t, s, e = hill_climb(pool, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
-                                   mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD,
-                                   lstep, astep, iterations, coarse)
-        mode[k, 0] = x
-        mode[k, 1] = y
-        mode[k, 2] = motion.wrap(t)
-        score[k] = s
-        evals[k] = e
+    slots = occ.shape[0]
+    for c in prange(slots):
+        for k in range(c, n, slots):
+            x, y, t, s, e = hill_climb(pool, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
+                                       mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD,
+                                       lstep, astep, iterations, coarse, occ[c], mean[c], org[c])
+            mode[k, 0] = x
+            mode[k, 1] = y
+            mode[k, 2] = motion.wrap(t)
+            score[k] = s
+            evals[k] = e
     return mode, score, evals
 
 
@@ -159,6 +165,7 @@ class ParticleFilter:
         self.times = defaultdict(float)
         self.last = {}
         self._all = np.arange(n, dtype=np.int64)
+        self._patches = PatchSlots(min(n, CLIMB_GROUPS_PER_THREAD * numba.get_num_threads()))
 
     @property
     def n(self) -> int:
@@ -187,7 +194,8 @@ class ParticleFilter:
             g = self.grids
             mode, score, _ = _match(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved, mount,
                                     bx, by, fx, fy, cfg.kernelSize, cfg.fullnessThreshold, cfg.sigma, cfg.lsigma,
-                                    cfg.lstep, cfg.astep, cfg.iterations, cfg.coarseSkip + 1)
+                                    cfg.lstep, cfg.astep, cfg.iterations, cfg.coarseSkip + 1,
+                                    *self._patches.get(bx.shape[0]))
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,

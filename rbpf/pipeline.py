@@ -338,11 +338,15 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
     The start is a pose the filter has matched already (to a few centimetres on Intel), so the climb starts
     at half the filter's steps with one halving fewer: the same finest step, a third fewer evaluations
     (Intel: 0.0216 m against 0.0218 m for the filter's steps)."""
+    import numba
+
+    from rbpf.filter import CLIMB_GROUPS_PER_THREAD
     from rbpf.refine import refine_batch
-    from scanmatch.score import used_beams
+    from scanmatch.score import PatchSlots, used_beams
 
     out = traj.copy()
     rows = []
+    patches = PatchSlots(CLIMB_GROUPS_PER_THREAD * numba.get_num_threads())
     if cfg.iterations >= 1:
         lstep, astep, iterations = 0.5 * cfg.lstep, 0.5 * cfg.astep, cfg.iterations - 1
     else:
@@ -366,7 +370,7 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
         new = refine_batch(grids.pool, grids.tables[0], grids.tox, grids.toy, grids.tile_shift, grids.resolution,
                            np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts, cfg.kernelSize,
                            cfg.fullnessThreshold, cfg.sigma, cfg.lsigma, lstep, astep, iterations,
-                           cfg.minimumScore, REFINE_COARSE)
+                           cfg.minimumScore, REFINE_COARSE, *patches.get(max(n, 1)))
         out[idx] = new
 
     for k, scan in enumerate(_scan_source(scans, cfg, skip_bad_lines)):

@@ -2,21 +2,25 @@
 
 from numba import njit
 
-from scanmatch.score import score_pose
+from scanmatch.score import read_patches, score_patched, score_pose
 
 ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 
 @njit(cache=True)
 def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
-               lsigma, null_lik, lstep, astep, iterations, coarse=1):
+               lsigma, null_lik, lstep, astep, iterations, coarse, occ, mean, org):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
     raises the score, else halve the steps, ``iterations`` times.
 
     While the steps are large the score is smoothed: its sigma is max(sigma, ANNEAL * step), so the first
     rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. While it is
     smoothed, one beam in ``coarse`` is enough to find the way (the wide score varies slowly from beam to
-    beam); the rounds at the sharp peak use every beam. Returns (x, y, th, score at sigma, evaluations).
+    beam); the rounds at the sharp peak use every beam. From the first of those rounds on, each beam's cells
+    are read once into its patch (``occ``, ``mean``, ``org``: one slot of
+    :func:`scanmatch.score.patch_workspace`, with room for every beam; a slot with room for fewer reads the
+    map each time) and scored from there, with the same result. Returns (x, y, th, score at sigma,
+    evaluations).
     """
     ld = lstep
     ad = astep
@@ -31,6 +35,11 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
     evals = 1
     refinement = 0
     cx, cy, ct = x, y, th
+    can_patch = occ.shape[0] >= bx.shape[0]
+    patched = False
+    if can_patch and s_eff <= sigma:
+        read_patches(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ_thr, occ, mean, org)
+        patched = True
     back = -1   # after a move, its reverse leads back to the pose just left, which scored lower: skipped
     while True:
         improved = False
@@ -52,8 +61,12 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                 pt += ad
             else:
                 pt -= ad
-            s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, ubx, uby, ufx, ufy, kernel,
-                           occ_thr, s_eff, lsigma, null_lik)[0]
+            if patched:
+                s = score_patched(pool, table, tox, toy, shift, res, px, py, pt, mount, bx, by, fx, fy, kernel,
+                                  occ_thr, s_eff, lsigma, null_lik, occ, mean, org)[0]
+            else:
+                s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, ubx, uby, ufx, ufy, kernel,
+                               occ_thr, s_eff, lsigma, null_lik)[0]
             evals += 1
             if s > cur:
                 cur = s
@@ -75,8 +88,16 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
             s_eff = s_new
             if s_eff <= sigma:
                 ubx, uby, ufx, ufy = bx, by, fx, fy
-            cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
-                             occ_thr, s_eff, lsigma, null_lik)[0]
+                if can_patch:
+                    read_patches(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ_thr, occ, mean,
+                                 org)
+                    patched = True
+            if patched:
+                cur = score_patched(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel,
+                                    occ_thr, s_eff, lsigma, null_lik, occ, mean, org)[0]
+            else:
+                cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
+                                 occ_thr, s_eff, lsigma, null_lik)[0]
             evals += 1
     if s_eff != sigma:
         cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel, occ_thr,

@@ -265,3 +265,136 @@ def _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
             if d2 < best:
                 best = d2
     return best
+
+
+# The hill climb's last rounds move each end point by a cell or two at most (Intel: 99 % of end points stay
+# within 2 cells of where they were when the climb reached its finest score): the cells around each end point
+# are read from the map once (:func:`read_patches`) and those rounds search the patch instead of the map.
+PATCH_REACH = 2                       # cells an end point may move and still be scored from its patch
+PATCH_SIDE = 2 * (PATCH_REACH + 2) + 1   # + the kernel (1 cell) + the back cell (up to 2 cells further on)
+
+
+def patch_workspace(slots: int, beams: int):
+    """Room for the patches of ``slots`` climbs at once, ``beams`` beams each: occupancy state (0: hits /
+    visits below occ_thr or unobserved, 1: equal, 2: above), mean hit point offset (x, y), patch origin."""
+    return (np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE), dtype=np.uint8),
+            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.float32),
+            np.zeros((slots, beams, 2), dtype=np.int64))
+
+
+@njit(cache=True)
+def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ_thr, occ, mean, org):
+    """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their occupancy state
+    into ``occ[b]``, the mean hit point's offset from the cell corner (SX / HITS, SY / HITS, float32 as the
+    map computes it) into ``mean[b]``, and the patch's first cell into ``org[b]``."""
+    c = math.cos(th)
+    s = math.sin(th)
+    lx = x + c * mount[0] - s * mount[1]
+    ly = y + s * mount[0] + c * mount[1]
+    lt = th + mount[2]
+    cl = math.cos(lt)
+    sl = math.sin(lt)
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    half = PATCH_SIDE // 2
+    for b in range(bx.shape[0]):
+        ex = lx + cl * bx[b] - sl * by[b]
+        ey = ly + sl * bx[b] + cl * by[b]
+        i0 = int(math.floor(ex * inv)) - half
+        j0 = int(math.floor(ey * inv)) - half
+        org[b, 0] = i0
+        org[b, 1] = j0
+        for a in range(PATCH_SIDE):
+            i = i0 + a
+            for cc in range(PATCH_SIDE):
+                j = j0 + cc
+                occ[b, a, cc] = 0
+                t = tile_of(table, tox, toy, shift, i, j)
+                if t < 0:
+                    continue
+                v = pool[t, j & m, i & m, VISITS]
+                if v <= 0.0:
+                    continue
+                h = pool[t, j & m, i & m, HITS]
+                if h / v <= occ_thr:
+                    if h / v >= occ_thr:
+                        occ[b, a, cc] = 1
+                    continue
+                occ[b, a, cc] = 2
+                mean[b, a, cc, 0] = pool[t, j & m, i & m, SX] / h
+                mean[b, a, cc, 1] = pool[t, j & m, i & m, SY] / h
+
+
+@njit(cache=True)
+def score_patched(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
+                  lsigma, null_lik, occ, mean, org):
+    """:func:`score_pose` with each beam's cells read from its patch (:func:`read_patches`) where its window
+    and back cells lie inside it, from the map where they do not; the same arithmetic in the same order, so
+    the same result to the bit."""
+    c = math.cos(th)
+    s = math.sin(th)
+    lx = x + c * mount[0] - s * mount[1]
+    ly = y + s * mount[0] + c * mount[1]
+    lt = th + mount[2]
+    cl = math.cos(lt)
+    sl = math.sin(lt)
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    sc = 0.0
+    ll = 0.0
+    nf = 0
+    nohit = null_lik / lsigma
+    ks = 0.5 / (sigma * sigma)
+    kl = 1.0 / lsigma
+    for b in range(bx.shape[0]):
+        ex = lx + cl * bx[b] - sl * by[b]
+        ey = ly + sl * bx[b] + cl * by[b]
+        px = lx + cl * fx[b] - sl * fy[b]
+        py = ly + sl * fx[b] + cl * fy[b]
+        ie = int(math.floor(ex * inv))
+        je = int(math.floor(ey * inv))
+        di = int(math.floor(px * inv)) - ie
+        dj = int(math.floor(py * inv)) - je
+        a0 = ie - kernel - org[b, 0]
+        c0 = je - kernel - org[b, 1]
+        if (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
+                and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
+            best = math.inf
+            for xx in range(2 * kernel + 1):
+                a = a0 + xx
+                for yy in range(2 * kernel + 1):
+                    cc = c0 + yy
+                    if occ[b, a, cc] != 2:
+                        continue
+                    if occ[b, a + di, cc + dj] != 0:
+                        continue
+                    mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
+                    my = (je - kernel + yy) * res + mean[b, a, cc, 1]
+                    d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+                    if d2 < best:
+                        best = d2
+        else:
+            best = _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr)
+        if best < math.inf:
+            sc += math.exp(-best * ks)
+            ll += -best * kl
+            nf += 1
+        else:
+            ll += nohit
+    return sc, ll, nf
+
+
+class PatchSlots:
+    """Patch workspaces for climbs run in parallel, kept from call to call and grown to the widest scan seen
+    (each slot: ``beams`` x PATCH_SIDE^2 cells, 9 bytes a cell)."""
+
+    def __init__(self, slots: int):
+        self.slots = max(1, int(slots))
+        self.beams = 0
+        self._ws = None
+
+    def get(self, beams: int):
+        if self._ws is None or beams > self.beams:
+            self.beams = max(int(beams), 1)
+            self._ws = patch_workspace(self.slots, self.beams)
+        return self._ws

@@ -7,7 +7,7 @@ from rbpf.sim import raycast, world_segments
 from reference import integrate_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
 from scanmatch.optimize import hill_climb
-from scanmatch.score import loglik_offsets, score_pose, used_beams
+from scanmatch.score import loglik_offsets, patch_workspace, read_patches, score_patched, score_pose, used_beams
 
 MODEL = SensorModel(max_range=30.0, max_urange=29.0)
 RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
@@ -20,6 +20,12 @@ def _scan_at(pose, n=181):
     r = raycast(segs, pose[0], pose[1], dirs, 30.0)
     r[~np.isfinite(r)] = 81.0
     return r, ang
+
+
+def _slot(beams):
+    """One climb's patch slot with room for ``beams`` beams (0: no room, the climb reads the map)."""
+    occ, mean, org = patch_workspace(1, beams)
+    return occ[0], mean[0], org[0]
 
 
 def _map(poses, res=0.047):
@@ -60,7 +66,7 @@ def test_hill_climb_recovers_a_known_offset(offset, coarse):
     start = truth + offset
     x, y, t, s, _ = hill_climb(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, start[0], start[1],
                                start[2], np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5,
-                               coarse)
+                               coarse, *_slot(bx.size))
     assert np.hypot(x - truth[0], y - truth[1]) < 0.02
     assert abs(t - truth[2]) < 0.01
     # the score returned is the full scan's, at the sharp sigma, at the pose returned
@@ -78,7 +84,46 @@ def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
     s = truth + (0.03, -0.02, 0.01)
     args = (g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy,
             1, 0.1, 0.05, 0.075, -0.5, 0.0125, 0.0125, 3)
-    assert hill_climb(*args, 1) == hill_climb(*args, 4)
+    assert hill_climb(*args, 1, *_slot(bx.size)) == hill_climb(*args, 4, *_slot(bx.size))
+
+
+@pytest.mark.parametrize("coarse", [1, 4])
+def test_climb_from_patches_equals_climb_from_the_map(coarse):
+    """The climb's sharp rounds scored from patches end where the same climb reading the map ends, with the
+    same score and the same number of evaluations, from starts near and far."""
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
+    truth = np.array([6.0, 2.5, 0.1])
+    r, a = _scan_at(truth)
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        s = truth + rng.normal(0, [0.08, 0.08, 0.05])
+        args = (g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, s[0], s[1], s[2], np.array([0.1, 0.0, 0.02]),
+                bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5, coarse)
+        assert hill_climb(*args, *_slot(bx.size)) == hill_climb(*args, *_slot(0))
+
+
+def test_score_from_patches_equals_score_pose_to_the_bit():
+    """Scored from the patches read at one pose, poses around it (end points inside their patches, and poses
+    far enough that many beams fall back on the map) give score_pose's (score, likelihood, matched) exactly."""
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    r, a = _scan_at((6.0, 2.5, 0.1))
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    mount = np.array([0.2, -0.1, 0.05])
+    occ, mean, org = _slot(bx.size)
+    c = np.array([6.0, 2.5, 0.1]) + (0.012, -0.007, 0.004)
+    read_patches(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, c[0], c[1], c[2], mount, bx, by, 0.1,
+                 occ, mean, org)
+    assert (occ == 2).any() and (occ == 0).any()
+    rng = np.random.default_rng(7)
+    for scale in (0.01, 0.3):
+        for _ in range(20):
+            p = c + rng.normal(0, [scale, scale, scale / 3])
+            want = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx, by,
+                              fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
+            got = score_patched(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx,
+                                by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, occ, mean, org)
+            assert got == want
 
 
 def test_dense_field_against_brute_force():
