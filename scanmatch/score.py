@@ -267,10 +267,11 @@ def _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
     return best
 
 
-# The hill climb's last rounds move each end point by a cell or two at most (Intel: 99 % of end points stay
-# within 2 cells of where they were when the climb reached its finest score): the cells around each end point
-# are read from the map once (:func:`read_patches`) and those rounds search the patch instead of the map.
-PATCH_REACH = 2                       # cells an end point may move and still be scored from its patch
+# The hill climb's last rounds move each end point by a cell at most (Intel: 95-97 % of end points stay
+# within a cell of where they were when the climb reached its sharp score, 99 % within 2): the cells around
+# each end point are read from the map once (:func:`read_patches`) and those rounds search the patch instead
+# of the map (a patch of 2 cells' reach: the climbs no faster, for 64 % more cells read).
+PATCH_REACH = 1                       # cells an end point may move and still be scored from its patch
 PATCH_SIDE = 2 * (PATCH_REACH + 2) + 1   # + the kernel (1 cell) + the back cell (up to 2 cells further on)
 
 
