@@ -1,8 +1,9 @@
 """Finding the mode of the scan score: GMapping's step-halving hill climb, annealed coarse to fine."""
 
+import numpy as np
 from numba import njit
 
-from scanmatch.score import read_patches, score_patched, score_pose
+from scanmatch.score import read_patches, score_pose, scores_patched
 
 ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
@@ -41,10 +42,12 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
         read_patches(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ_thr, occ, mean, org)
         patched = True
     back = -1   # after a move, its reverse leads back to the pose just left, which scored lower: skipped
+    cand = np.empty((6, 3))
+    moves = np.empty(6, dtype=np.int64)
+    got = np.empty(6)
+    work = np.empty((6, 4))
     while True:
-        improved = False
-        nx, ny, nt = cx, cy, ct
-        taken = -1
+        nc = 0
         for move in range(6):
             if move == back:
                 continue
@@ -61,18 +64,28 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                 pt += ad
             else:
                 pt -= ad
-            if patched:
-                s = score_patched(pool, table, tox, toy, shift, res, px, py, pt, mount, bx, by, fx, fy, kernel,
-                                  occ_thr, s_eff, lsigma, null_lik, occ, mean, org)[0]
-            else:
-                s = score_pose(pool, table, tox, toy, shift, res, px, py, pt, mount, ubx, uby, ufx, ufy, kernel,
-                               occ_thr, s_eff, lsigma, null_lik)[0]
-            evals += 1
-            if s > cur:
-                cur = s
-                nx, ny, nt = px, py, pt
+            cand[nc, 0] = px
+            cand[nc, 1] = py
+            cand[nc, 2] = pt
+            moves[nc] = move
+            nc += 1
+        if patched:
+            scores_patched(pool, table, tox, toy, shift, res, cand, nc, mount, bx, by, fx, fy, kernel, occ_thr,
+                           s_eff, occ, mean, org, work, got)
+        else:
+            for q in range(nc):
+                got[q] = score_pose(pool, table, tox, toy, shift, res, cand[q, 0], cand[q, 1], cand[q, 2], mount,
+                                    ubx, uby, ufx, ufy, kernel, occ_thr, s_eff, lsigma, null_lik)[0]
+        evals += nc
+        improved = False
+        nx, ny, nt = cx, cy, ct
+        taken = -1
+        for q in range(nc):
+            if got[q] > cur:
+                cur = got[q]
+                nx, ny, nt = cand[q, 0], cand[q, 1], cand[q, 2]
                 improved = True
-                taken = move
+                taken = moves[q]
         if improved:
             cx, cy, ct = nx, ny, nt
             back = taken ^ 1
@@ -93,8 +106,12 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
                                  org)
                     patched = True
             if patched:
-                cur = score_patched(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel,
-                                    occ_thr, s_eff, lsigma, null_lik, occ, mean, org)[0]
+                cand[0, 0] = cx
+                cand[0, 1] = cy
+                cand[0, 2] = ct
+                scores_patched(pool, table, tox, toy, shift, res, cand, 1, mount, bx, by, fx, fy, kernel, occ_thr,
+                               s_eff, occ, mean, org, work, got)
+                cur = got[0]
             else:
                 cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
                                  occ_thr, s_eff, lsigma, null_lik)[0]

@@ -327,62 +327,62 @@ def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ
 
 
 @njit(cache=True)
-def score_patched(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
-                  lsigma, null_lik, occ, mean, org):
-    """:func:`score_pose` with each beam's cells read from its patch (:func:`read_patches`) where its window
-    and back cells lie inside it, from the map where they do not; the same arithmetic in the same order, so
-    the same result to the bit."""
-    c = math.cos(th)
-    s = math.sin(th)
-    lx = x + c * mount[0] - s * mount[1]
-    ly = y + s * mount[0] + c * mount[1]
-    lt = th + mount[2]
-    cl = math.cos(lt)
-    sl = math.sin(lt)
+def scores_patched(pool, table, tox, toy, shift, res, poses, n, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
+                   occ, mean, org, work, out):
+    """``out[j]`` = the score of :func:`score_pose` at ``poses[j]``, j < n, with each beam's cells read from its
+    patch (:func:`read_patches`) where its window and back cells lie inside it, from the map where they do not.
+    The poses are taken beam by beam (a beam's patch is read once for all of them); each pose's sum runs over
+    the beams in order with score_pose's arithmetic, so the results are the same to the bit. ``work``: (n, 4)
+    scratch."""
+    for j in range(n):
+        th = poses[j, 2]
+        c = math.cos(th)
+        s = math.sin(th)
+        work[j, 0] = poses[j, 0] + c * mount[0] - s * mount[1]
+        work[j, 1] = poses[j, 1] + s * mount[0] + c * mount[1]
+        lt = th + mount[2]
+        work[j, 2] = math.cos(lt)
+        work[j, 3] = math.sin(lt)
+        out[j] = 0.0
     inv = 1.0 / res
     m = (1 << shift) - 1
-    sc = 0.0
-    ll = 0.0
-    nf = 0
-    nohit = null_lik / lsigma
     ks = 0.5 / (sigma * sigma)
-    kl = 1.0 / lsigma
     for b in range(bx.shape[0]):
-        ex = lx + cl * bx[b] - sl * by[b]
-        ey = ly + sl * bx[b] + cl * by[b]
-        px = lx + cl * fx[b] - sl * fy[b]
-        py = ly + sl * fx[b] + cl * fy[b]
-        ie = int(math.floor(ex * inv))
-        je = int(math.floor(ey * inv))
-        di = int(math.floor(px * inv)) - ie
-        dj = int(math.floor(py * inv)) - je
-        a0 = ie - kernel - org[b, 0]
-        c0 = je - kernel - org[b, 1]
-        if (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
-                and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
-            best = math.inf
-            for xx in range(2 * kernel + 1):
-                a = a0 + xx
-                for yy in range(2 * kernel + 1):
-                    cc = c0 + yy
-                    if occ[b, a, cc] != 2:
-                        continue
-                    if occ[b, a + di, cc + dj] != 0:
-                        continue
-                    mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
-                    my = (je - kernel + yy) * res + mean[b, a, cc, 1]
-                    d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-                    if d2 < best:
-                        best = d2
-        else:
-            best = _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr)
-        if best < math.inf:
-            sc += math.exp(-best * ks)
-            ll += -best * kl
-            nf += 1
-        else:
-            ll += nohit
-    return sc, ll, nf
+        for j in range(n):
+            lx = work[j, 0]
+            ly = work[j, 1]
+            cl = work[j, 2]
+            sl = work[j, 3]
+            ex = lx + cl * bx[b] - sl * by[b]
+            ey = ly + sl * bx[b] + cl * by[b]
+            px = lx + cl * fx[b] - sl * fy[b]
+            py = ly + sl * fx[b] + cl * fy[b]
+            ie = int(math.floor(ex * inv))
+            je = int(math.floor(ey * inv))
+            di = int(math.floor(px * inv)) - ie
+            dj = int(math.floor(py * inv)) - je
+            a0 = ie - kernel - org[b, 0]
+            c0 = je - kernel - org[b, 1]
+            if (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
+                    and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
+                best = math.inf
+                for xx in range(2 * kernel + 1):
+                    a = a0 + xx
+                    for yy in range(2 * kernel + 1):
+                        cc = c0 + yy
+                        if occ[b, a, cc] != 2:
+                            continue
+                        if occ[b, a + di, cc + dj] != 0:
+                            continue
+                        mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
+                        my = (je - kernel + yy) * res + mean[b, a, cc, 1]
+                        d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+                        if d2 < best:
+                            best = d2
+            else:
+                best = _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr)
+            if best < math.inf:
+                out[j] += math.exp(-best * ks)
 
 
 class PatchSlots:

@@ -7,7 +7,7 @@ from rbpf.sim import raycast, world_segments
 from reference import integrate_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
 from scanmatch.optimize import hill_climb
-from scanmatch.score import loglik_offsets, patch_workspace, read_patches, score_patched, score_pose, used_beams
+from scanmatch.score import loglik_offsets, patch_workspace, read_patches, score_pose, scores_patched, used_beams
 
 MODEL = SensorModel(max_range=30.0, max_urange=29.0)
 RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
@@ -105,7 +105,7 @@ def test_climb_from_patches_equals_climb_from_the_map(coarse):
 
 def test_score_from_patches_equals_score_pose_to_the_bit():
     """Scored from the patches read at one pose, poses around it (end points inside their patches, and poses
-    far enough that many beams fall back on the map) give score_pose's (score, likelihood, matched) exactly."""
+    far enough that many beams fall back on the map), several at once, give score_pose's score exactly."""
     g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     r, a = _scan_at((6.0, 2.5, 0.1))
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
@@ -117,13 +117,14 @@ def test_score_from_patches_equals_score_pose_to_the_bit():
     assert (occ == 2).any() and (occ == 0).any()
     rng = np.random.default_rng(7)
     for scale in (0.01, 0.3):
-        for _ in range(20):
-            p = c + rng.normal(0, [scale, scale, scale / 3])
-            want = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx, by,
-                              fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
-            got = score_patched(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx,
-                                by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, occ, mean, org)
-            assert got == want
+        for n in (1, 5, 6):
+            poses = c + rng.normal(0, [scale, scale, scale / 3], (n, 3))
+            got = np.empty(n)
+            scores_patched(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, poses, n, mount, bx, by, fx, fy, 1,
+                           0.1, 0.05, occ, mean, org, np.empty((n, 4)), got)
+            want = [score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx, by,
+                               fx, fy, 1, 0.1, 0.05, 0.075, -0.5)[0] for p in poses]
+            assert got.tolist() == want
 
 
 def test_dense_field_against_brute_force():
