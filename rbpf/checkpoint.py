@@ -13,7 +13,7 @@ from rbpf.errors import InputError
 from rbpf.outputs import atomic_open
 
 NAME = "checkpoint.npz"
-VERSION = 1
+VERSION = 2   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds
 
 
 def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) -> str:

@@ -152,7 +152,9 @@ class ParticleFilter:
         self.model = model
         self.rng = rng
         n = cfg.particles
-        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
+        # the particles' maps keep no log-odds: the filter reads only the counting model and the mean hit
+        # points (16 bytes a cell instead of 20); the final map is re-integrated with them
+        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False)
         self.poses = np.zeros((n, 3))
         self.logw = np.zeros(n)
         self.acc = np.zeros(n)

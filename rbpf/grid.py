@@ -85,7 +85,8 @@ def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tsh
                         for bb in range(tsize):
                             for ch in range(pool.shape[3]):
                                 pool[new, a, bb, ch] = 0.0
-                            pool[new, a, bb, LO] = prior
+                            if pool.shape[3] > LO:
+                                pool[new, a, bb, LO] = prior
                 else:
                     pool[new] = pool[t]
                     ref[t] -= 1
@@ -101,17 +102,19 @@ class GridSet:
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
     prior        log-odds of a cell never observed (l_0)
+    log_odds     whether the cells keep log-odds (LO); without them, 16 bytes a cell instead of 20: the
+                 counting model and mean hit points, all the scan matcher reads
     """
 
     def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256,
-                 prior: float = 0.0):
+                 prior: float = 0.0, log_odds: bool = True):
         self.prior = float(prior)
         if resolution <= 0 or not math.isfinite(resolution):
             raise ValueError(f"resolution must be a positive number of metres, got {resolution!r}")
         self.resolution = float(resolution)
         self.tile_shift = int(tile_shift)
         self.tile_size = 1 << self.tile_shift
-        self.pool = empty_pool(capacity, self.tile_shift)
+        self.pool = empty_pool(capacity, self.tile_shift, log_odds)
         self.ref = np.zeros(capacity, dtype=np.int32)
         self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
         self.free_top = np.array([capacity], dtype=np.int64)
@@ -127,6 +130,11 @@ class GridSet:
         return self.tables.shape[0]
 
     @property
+    def log_odds(self) -> bool:
+        """Whether the cells keep log-odds (else only the counting model)."""
+        return self.pool.shape[3] > LO
+
+    @property
     def capacity(self) -> int:
         return self.pool.shape[0]
 
@@ -136,7 +144,7 @@ class GridSet:
 
     @property
     def tile_bytes(self) -> int:
-        return self.tile_size * self.tile_size * NCH * 4
+        return self.tile_size * self.tile_size * self.pool.shape[3] * 4
 
     def nbytes_in_use(self) -> int:
         return self.tiles_in_use * self.tile_bytes + self.tables.nbytes
@@ -233,6 +241,8 @@ class GridSet:
                fill: float = 0.0) -> np.ndarray:
         """Dense float32 copy of one channel of map k for cells [i0, i0+width) x [j0, j0+height);
         row 0 = lowest y. Cells in tiles never observed get ``fill``."""
+        if channel >= self.pool.shape[3]:
+            raise ValueError("these maps keep no log-odds (GridSet(log_odds=False)); read the counting model")
         out = np.full((height, width), fill, dtype=np.float32)
         _copy_window(self.pool, self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, channel, out)
         return out

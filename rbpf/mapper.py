@@ -97,9 +97,11 @@ def beam_ends(poses, mount, ranges, angles, max_range, max_urange):
 
 
 @njit(cache=True, inline="always")
-def _observe(pool, t, a, b, dl, l_min, l_max):
-    """One inverse-sensor-model update of cell (a, b) of tile t: log-odds += dl, clamped; one more visit."""
-    pool[t, a, b, LO] = min(max(pool[t, a, b, LO] + dl, l_min), l_max)
+def _observe(pool, t, a, b, dl, l_min, l_max, has_lo):
+    """One inverse-sensor-model update of cell (a, b) of tile t: log-odds += dl, clamped (where the pool keeps
+    log-odds); one more visit."""
+    if has_lo:
+        pool[t, a, b, LO] = min(max(pool[t, a, b, LO] + dl, l_min), l_max)
     pool[t, a, b, VISITS] += 1.0
 
 
@@ -111,6 +113,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
     d_occ = l_occ - l_0
     d_free = l_free - l_0
     nb = ex.shape[1]
+    has_lo = pool.shape[3] > LO
     for q in prange(which.shape[0]):
         k = which[q]
         bi = np.empty(nbuf, dtype=np.int64)
@@ -145,11 +148,11 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 # a no-return ray meeting a cell the map holds as occupied: more likely a return the laser
                 # missed (a dark or shiny surface, a dropout) than a way through the wall; from there on it
                 # changes no log-odds (the counting model still counts the visit)
-                blocked = blocked or (noret[b] and pool[t, j & m, i & m, LO] >= stop_lo)
+                blocked = blocked or (noret[b] and has_lo and pool[t, j & m, i & m, LO] >= stop_lo)
                 if blocked:
                     pool[t, j & m, i & m, VISITS] += 1.0
                 else:
-                    _observe(pool, t, j & m, i & m, d_free, l_min, l_max)
+                    _observe(pool, t, j & m, i & m, d_free, l_min, l_max, has_lo)
         # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
         for b in range(nb):
             if hit[b] and ex[q, b] == ex[q, b]:
@@ -166,7 +169,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 i = int(math.floor(x1 * inv))
                 j = int(math.floor(y1 * inv))
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                _observe(pool, t, j & m, i & m, d_occ, l_min, l_max)
+                _observe(pool, t, j & m, i & m, d_occ, l_min, l_max, has_lo)
                 pool[t, j & m, i & m, HITS] += 1.0
                 pool[t, j & m, i & m, SX] += x1 - i * res
                 pool[t, j & m, i & m, SY] += y1 - j * res

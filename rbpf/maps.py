@@ -12,7 +12,8 @@ from scanmatch.tiles import HITS, LO, VISITS
 
 
 def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
-    """(prob, origin_xy) of map k over its observed tiles (or ``bounds`` = (i0, j0, i1, j1) cells).
+    """(prob, origin_xy) of map k over its observed tiles (or ``bounds`` = (i0, j0, i1, j1) cells), by the
+    counting model where the maps keep no log-odds.
     prob: float32 occupancy probabilities, NaN where never observed, row 0 = lowest y."""
     ext = bounds if bounds is not None else grids.extent_cells(k)
     if ext is None:
@@ -20,7 +21,7 @@ def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
     i0, j0, i1, j1 = (int(v) for v in ext)
     w, h = i1 - i0, j1 - j0
     visits = grids.window(k, i0, j0, w, h, VISITS)
-    if model == "counting":
+    if model == "counting" or not grids.log_odds:
         hits = grids.window(k, i0, j0, w, h, HITS)
         with np.errstate(invalid="ignore", divide="ignore"):
             prob = hits / visits
@@ -62,6 +63,7 @@ def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
     The map's tile extent is cut into factor x factor blocks of cells (factor = the smallest that keeps the
     longer side within ``max_px``); a pixel shows the most occupied observed cell of its block in the
     map_server grey scale (255 (1 - p), at most 254), 205 where the block was never observed. Row 0 = lowest y.
+    Maps that keep no log-odds are shown by the counting model.
     """
     ext = grids.extent_cells(k)
     if ext is None:
@@ -71,7 +73,7 @@ def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
     f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
     out = np.empty((-(-h // f), -(-w // f)), dtype=np.uint8)
     _thumbnail(grids.pool, grids.tables[k], grids.tox, grids.toy, grids.tile_shift, i0, j0, w, h, f,
-               model == "counting", out)
+               model == "counting" or not grids.log_odds, out)
     return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
 
 

@@ -310,13 +310,13 @@ def _subset(scans, which, cfg, skip_bad_lines):
     return [s for k, s in enumerate(_scan_source(scans, cfg, skip_bad_lines)) if k in want]
 
 
-def map_along(scans, cfg, poses, skip_bad_lines=False):
+def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
     """One map with every scan (a log path, read in order, or an iterable of scans) integrated at
-    ``poses[k]``."""
+    ``poses[k]`` (``log_odds=False``: a map to match against, without log-odds)."""
     from rbpf.grid import GridSet
     from rbpf.mapper import integrate_scan
 
-    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
+    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=log_odds)
     model = sensor_model(cfg)
     which = np.zeros(1, dtype=np.int64)
     poses = np.asarray(poses, dtype=np.float64)
@@ -556,7 +556,7 @@ class RunJob:
             upd = _subset(st["scans"], upd_scans, cfg, self.skip_bad_lines)
             refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines)
             traj = compose_trajectory(upd_scans, refined, st["odom"])
-            again = map_along(upd, cfg, refined)
+            again = map_along(upd, cfg, refined, log_odds=False)
             traj = refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1

@@ -1,21 +1,23 @@
 """The tiled grid layout shared by the mapper (writer) and the scan matcher (reader).
 
 A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a float32 array of
-shape ``(M, T, T, NCH)``; a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
+shape ``(M, T, T, NCH)`` (or ``NCH - 1``: a pool without the log-odds channel, for maps that are only matched
+against); a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
 entry -1 means "never observed". Table entry ``[ty, tx]`` holds the cells with global indices
 ``i in [(tx + tox) * T, (tx + tox + 1) * T)`` and ``j`` likewise with ``ty + toy``; cell ``(i, j)`` covers
 ``[i * res, (i + 1) * res) x [j * res, (j + 1) * res)`` in world metres, so the grid grows in every direction
 by moving the table's origin ``(tox, toy)`` (in tiles).
 
-Channels of a cell: ``LO`` log-odds of occupancy, ``HITS`` and ``VISITS`` the counting model's counters,
-``SX``/``SY`` the sum of the hit points' offsets from the cell's lower-left corner (metres), so the mean hit
-point is ``(i * res + SX / HITS, j * res + SY / HITS)``.
+Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters, ``SX``/``SY`` the sum of the hit
+points' offsets from the cell's lower-left corner (metres), so the mean hit point is
+``(i * res + SX / HITS, j * res + SY / HITS)``, and last ``LO``, the log-odds of occupancy, which the scan
+matcher never reads.
 """
 
 import numpy as np
 from numba import njit
 
-LO, HITS, VISITS, SX, SY = 0, 1, 2, 3, 4
+HITS, VISITS, SX, SY, LO = 0, 1, 2, 3, 4
 NCH = 5
 
 
@@ -29,6 +31,6 @@ def tile_of(table, tox, toy, shift, i, j):
     return table[ty, tx]
 
 
-def empty_pool(n_tiles: int, shift: int) -> np.ndarray:
+def empty_pool(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarray:
     t = 1 << shift
-    return np.zeros((n_tiles, t, t, NCH), dtype=np.float32)
+    return np.zeros((n_tiles, t, t, NCH if log_odds else NCH - 1), dtype=np.float32)

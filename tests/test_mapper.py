@@ -6,11 +6,11 @@ import pytest
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
-from scanmatch.tiles import VISITS
+from scanmatch.tiles import HITS, LO, SX, SY, VISITS
 
 
 def _dense_cells(g, k=0):
-    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy]."""
+    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy] (the reference's order)."""
     out = {}
     t = g.tile_size
     for ty, tx in zip(*np.nonzero(g.tables[k] >= 0)):
@@ -18,8 +18,8 @@ def _dense_cells(g, k=0):
         for a in range(t):
             for b in range(t):
                 v = tile[a, b]
-                if v[2] > 0:
-                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = v.tolist()
+                if v[VISITS] > 0:
+                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [float(v[c]) for c in (LO, HITS, VISITS, SX, SY)]
     return out
 
 
@@ -45,6 +45,33 @@ def test_integrate_matches_reference(seed):
     assert set(got) == set(ref)
     for c, v in ref.items():
         np.testing.assert_allclose(got[c], v, rtol=1e-5, atol=1e-5, err_msg=str(c))
+
+
+def test_maps_without_log_odds_count_the_same_to_the_bit():
+    """The particles' maps keep no log-odds (16 bytes a cell): their counting model and mean hit points equal
+    those of a full map fed the same scans, bit for bit, no-return rays and all."""
+    rng = np.random.default_rng(9)
+    model = SensorModel(max_range=8.0, max_urange=6.0)
+    full = GridSet(2, 0.1, tile_shift=3)
+    lean = GridSet(2, 0.1, tile_shift=3, log_odds=False)
+    assert full.log_odds and not lean.log_odds and lean.tile_bytes * 5 == full.tile_bytes * 4
+    nb = 41
+    angles = np.linspace(-2.0, 2.0, nb)
+    for _ in range(8):
+        poses = np.array([[rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)] for _ in range(2)])
+        ranges = rng.uniform(0.2, 9.0, nb).astype(np.float32)
+        ranges[rng.random(nb) < 0.2] = np.inf
+        for g in (full, lean):
+            integrate_scan(g, [0, 1], poses, np.zeros(3), ranges, angles, model)
+    for k in range(2):
+        i0, j0, i1, j1 = full.extent_cells(k)
+        assert lean.extent_cells(k) == (i0, j0, i1, j1)
+        for ch in (HITS, VISITS, SX, SY):
+            a = full.window(k, i0, j0, i1 - i0, j1 - j0, ch)
+            b = lean.window(k, i0, j0, i1 - i0, j1 - j0, ch)
+            assert np.array_equal(a, b), ch
+    with pytest.raises(ValueError, match="no log-odds"):
+        lean.window(0, 0, 0, 4, 4, LO)
 
 
 def test_logodds_algebra_matches_the_seeds_formula():
