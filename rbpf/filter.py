@@ -37,7 +37,8 @@ from scanmatch.optimize import hill_climb
 from scanmatch.score import PatchSlots, loglik_offsets, score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
-CLIMB_GROUPS_PER_THREAD = 4   # particles' climbs run in this many groups per thread (for balance)
+CLIMB_GROUPS_PER_THREAD = 1   # particles' climbs run in this many interleaved groups per thread (prange hands
+                              # each thread an equal run of groups: with 1, 15 + 15 particles of 30; with 4, 16 + 14)
 TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever the number of particles
 
 
