@@ -105,6 +105,23 @@ def _observe(pool, t, a, b, dl, l_min, l_max, has_lo):
     pool[t, a, b, VISITS] += 1.0
 
 
+@njit(cache=True, inline="always")
+def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
+    """Mark (``on``) or unmark the end cells of the hits of ray set q in map k: a marked cell's visits v are
+    stored as -(v + 1), so the ray tracing sees the mark in the cell it reads anyway."""
+    m = (1 << shift) - 1
+    for b in range(hit.shape[0]):
+        if hit[b] and ex[q, b] == ex[q, b]:
+            i = int(math.floor(ex[q, b] * inv))
+            j = int(math.floor(ey[q, b] * inv))
+            t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+            v = pool[t, j & m, i & m, VISITS]
+            if on and v >= 0.0:
+                pool[t, j & m, i & m, VISITS] = -(v + 1.0)
+            elif not on and v < 0.0:
+                pool[t, j & m, i & m, VISITS] = -v - 1.0
+
+
 @njit(cache=True, parallel=True)
 def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free, l_0, l_min,
                l_max, nbuf, stop_lo):
@@ -121,14 +138,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
         # 1. the end cells of this scan's hits are marked (visits v stored as -(v + 1)): other beams of the same
         # scan do not clear them (a dense laser's grazing rays would otherwise wear walls away). The tiles are
         # this map's own (made writable along every ray), and the marks are undone in step 3.
-        for b in range(nb):
-            if hit[b] and ex[q, b] == ex[q, b]:
-                i = int(math.floor(ex[q, b] * inv))
-                j = int(math.floor(ey[q, b] * inv))
-                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                v = pool[t, j & m, i & m, VISITS]
-                if v >= 0.0:
-                    pool[t, j & m, i & m, VISITS] = -(v + 1.0)
+        _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, True)
         # 2. the free cells of every ray (the end cell of a hit excluded)
         for b in range(nb):
             x1 = ex[q, b]
@@ -154,14 +164,7 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 else:
                     _observe(pool, t, j & m, i & m, d_free, l_min, l_max, has_lo)
         # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
-        for b in range(nb):
-            if hit[b] and ex[q, b] == ex[q, b]:
-                i = int(math.floor(ex[q, b] * inv))
-                j = int(math.floor(ey[q, b] * inv))
-                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                v = pool[t, j & m, i & m, VISITS]
-                if v < 0.0:
-                    pool[t, j & m, i & m, VISITS] = -v - 1.0
+        _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, False)
         for b in range(nb):
             x1 = ex[q, b]
             if hit[b] and x1 == x1:

@@ -27,6 +27,16 @@ from numba import njit
 from scanmatch.tiles import HITS, SX, SY, VISITS, tile_of
 
 
+@njit(cache=True, inline="always")
+def laser_frame(x, y, th, mount):
+    """(lx, ly, cos, sin) of the laser's world pose for the robot at (x, y, th): a laser-frame point (u, v) is
+    at (lx + cos u - sin v, ly + sin u + cos v)."""
+    c = math.cos(th)
+    s = math.sin(th)
+    lt = th + mount[2]
+    return x + c * mount[0] - s * mount[1], y + s * mount[0] + c * mount[1], math.cos(lt), math.sin(lt)
+
+
 @njit(cache=True)
 def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
                lsigma, null_lik):
@@ -35,13 +45,7 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
     bx, by: used beams' end points in the laser frame; fx, fy: the points one cell diagonal back along each
     beam (laser frame); mount: the laser pose in the robot frame.
     """
-    c = math.cos(th)
-    s = math.sin(th)
-    lx = x + c * mount[0] - s * mount[1]
-    ly = y + s * mount[0] + c * mount[1]
-    lt = th + mount[2]
-    cl = math.cos(lt)
-    sl = math.sin(lt)
+    lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
     sc = 0.0
@@ -137,16 +141,7 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
     cls = np.empty(nj)
     sls = np.empty(nj)
     for j in range(nj):
-        qx = x + offsets[j, 0]
-        qy = y + offsets[j, 1]
-        qt = th + offsets[j, 2]
-        c = math.cos(qt)
-        s = math.sin(qt)
-        lxs[j] = qx + c * mount[0] - s * mount[1]
-        lys[j] = qy + s * mount[0] + c * mount[1]
-        lt = qt + mount[2]
-        cls[j] = math.cos(lt)
-        sls[j] = math.sin(lt)
+        lxs[j], lys[j], cls[j], sls[j] = laser_frame(x + offsets[j, 0], y + offsets[j, 1], th + offsets[j, 2], mount)
         out[j] = 0.0
     exs = np.empty(nj)
     eys = np.empty(nj)
@@ -288,13 +283,7 @@ def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ
     """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their occupancy state
     into ``occ[b]``, the mean hit point's offset from the cell corner (SX / HITS, SY / HITS, float32 as the
     map computes it) into ``mean[b]``, and the patch's first cell into ``org[b]``."""
-    c = math.cos(th)
-    s = math.sin(th)
-    lx = x + c * mount[0] - s * mount[1]
-    ly = y + s * mount[0] + c * mount[1]
-    lt = th + mount[2]
-    cl = math.cos(lt)
-    sl = math.sin(lt)
+    lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
     half = PATCH_SIDE // 2
@@ -335,14 +324,7 @@ def scores_patched(pool, table, tox, toy, shift, res, poses, n, mount, bx, by, f
     the beams in order with score_pose's arithmetic, so the results are the same to the bit. ``work``: (n, 4)
     scratch."""
     for j in range(n):
-        th = poses[j, 2]
-        c = math.cos(th)
-        s = math.sin(th)
-        work[j, 0] = poses[j, 0] + c * mount[0] - s * mount[1]
-        work[j, 1] = poses[j, 1] + s * mount[0] + c * mount[1]
-        lt = th + mount[2]
-        work[j, 2] = math.cos(lt)
-        work[j, 3] = math.sin(lt)
+        work[j, 0], work[j, 1], work[j, 2], work[j, 3] = laser_frame(poses[j, 0], poses[j, 1], poses[j, 2], mount)
         out[j] = 0.0
     inv = 1.0 / res
     m = (1 << shift) - 1
