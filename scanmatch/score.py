@@ -294,6 +294,8 @@ def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ
         j0 = int(math.floor(ey * inv)) - half
         org[b, 0] = i0
         org[b, 1] = j0
+        # the cell decoding of loglik_offsets' patch, written out: through a shared inline helper returning
+        # (state, tile, hits), loglik_offsets ran 154 -> 259 us a proposal and this 295 -> 1903 ns a beam
         for a in range(PATCH_SIDE):
             i = i0 + a
             for cc in range(PATCH_SIDE):
