@@ -110,6 +110,7 @@ class Config:
             ("kissThreads", self.kissThreads >= 0, "must be >= 0 (0: all cores)"),
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),
+            ("fullnessThreshold", 0 < self.fullnessThreshold < 1, "must be in (0, 1)"),
         ]
         if self.laserPose:
             try:

@@ -43,8 +43,8 @@ TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever t
 
 
 @njit(cache=True, parallel=True)
-def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma,
-           lstep, astep, iterations, coarse, occ, mean, org):
+def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, sigma, lsigma, lstep,
+           astep, iterations, coarse, occ, mean, org):
     """Each particle's hill climb on its own map; the particles in ``occ.shape[0]`` interleaved groups run in
     parallel, each group with its own patch slot."""
     n = moved.shape[0]
@@ -54,8 +54,8 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
     slots = occ.shape[0]
     for c in prange(slots):
         for k in range(c, n, slots):
-            x, y, t, s, e = hill_climb(pool, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
-                                       mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD,
+            x, y, t, s, e = hill_climb(pool, st, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1],
+                                       moved[k, 2], mount, bx, by, fx, fy, kernel, sigma, lsigma, NULL_LIKELIHOOD,
                                        lstep, astep, iterations, coarse, occ[c], mean[c], org[c])
             mode[k, 0] = x
             mode[k, 1] = y
@@ -66,8 +66,8 @@ def _match(pool, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, ker
 
 
 @njit(cache=True, parallel=True)
-def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, i0,
-             i1, i2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma):
+def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, i0,
+             i1, i2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, sigma, lsigma):
     """The improved proposal for every particle; (i0, i1, i2) is the odometry increment in the form of motion
     model ``mm`` (:mod:`rbpf.motion`)."""
     n = prev.shape[0]
@@ -87,8 +87,8 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
         if good:
             a = np.empty(nk)
             # the scan's log-likelihood at every pose of the grid (one pass over the beams)
-            loglik_offsets(pool, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets, mount,
-                           bx, by, fx, fy, kernel, occ_thr, lsigma, NULL_LIKELIHOOD, a)
+            loglik_offsets(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets,
+                           mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
             for j in range(nk):
                 qx = mode[k, 0] + offsets[j, 0]
                 qy = mode[k, 1] + offsets[j, 1]
@@ -129,8 +129,8 @@ def _propose(pool, tables, tox, toy, shift, res, prev, moved, mode, score, min_s
             new[k, 0] = moved[k, 0]
             new[k, 1] = moved[k, 1]
             new[k, 2] = moved[k, 2]
-            dlogw[k] = score_pose(pool, table, tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2], mount,
-                                  bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, NULL_LIKELIHOOD)[1]
+            dlogw[k] = score_pose(pool, st, table, tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
+                                  mount, bx, by, fx, fy, kernel, sigma, lsigma, NULL_LIKELIHOOD)[1]
     return new, dlogw, ok
 
 
@@ -154,8 +154,9 @@ class ParticleFilter:
         self.rng = rng
         n = cfg.particles
         # the particles' maps keep no log-odds: the filter reads only the counting model and the mean hit
-        # points (16 bytes a cell instead of 20); the final map is re-integrated with them
-        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False)
+        # points (17 bytes a cell instead of 21, with the cell state byte); the final map is re-integrated
+        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
+                             occ_thr=cfg.fullnessThreshold)
         self.poses = np.zeros((n, 3))
         self.logw = np.zeros(n)
         self.acc = np.zeros(n)
@@ -195,16 +196,15 @@ class ParticleFilter:
             bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
                                         cfg.lskip, cfg.delta)
             g = self.grids
-            mode, score, _ = _match(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved, mount,
-                                    bx, by, fx, fy, cfg.kernelSize, cfg.fullnessThreshold, cfg.sigma, cfg.lsigma,
-                                    cfg.lstep, cfg.astep, cfg.iterations, cfg.coarseSkip + 1,
-                                    *self._patches.get(bx.shape[0]))
+            mode, score, _ = _match(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved,
+                                    mount, bx, by, fx, fy, cfg.kernelSize, cfg.sigma, cfg.lsigma, cfg.lstep, cfg.astep,
+                                    cfg.iterations, cfg.coarseSkip + 1, *self._patches.get(bx.shape[0]))
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
-            new, dlogw, ok = _propose(g.pool, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses, moved,
-                                      mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, *inc,
+            new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,
+                                      moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, *inc,
                                       cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, mount, bx, by, fx, fy, cfg.kernelSize,
-                                      cfg.fullnessThreshold, cfg.sigma, cfg.lsigma)
+                                      cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()
             tm["proposal"] += t3 - t2
             self.poses = new

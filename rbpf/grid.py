@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from rbpf.raycast import ray_cells
-from scanmatch.tiles import HITS, LO, NCH, SX, SY, VISITS, empty_pool
+from scanmatch.tiles import HITS, LO, NCH, SX, SY, VISITS, empty_pool, empty_state
 
 __all__ = ["GridSet", "LO", "HITS", "VISITS", "SX", "SY", "NCH"]
 
@@ -45,8 +45,8 @@ def _release(tables, ref, free_stack, free_top):
 
 
 @njit(cache=True)
-def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y,
-                   inv_tile, seen, epoch, prior):
+def _make_writable(pool, state, ref, free_stack, free_top, tables, which, tox, toy, tshift, lx, ly, ends_x,
+                   ends_y, inv_tile, seen, epoch, prior):
     """Give each map ``which[k]`` private tiles along its rays (laser at (lx[k], ly[k]), beam ends
     ends_x/ends_y[k, b], NaN = no ray). Returns 0, or 1 when the pool ran out of free tiles (call again
     after growing it: the work done so far stays done)."""
@@ -87,8 +87,10 @@ def _make_writable(pool, ref, free_stack, free_top, tables, which, tox, toy, tsh
                                 pool[new, a, bb, ch] = 0.0
                             if pool.shape[3] > LO:
                                 pool[new, a, bb, LO] = prior
+                            state[new, a, bb] = 0
                 else:
                     pool[new] = pool[t]
+                    state[new] = state[t]
                     ref[t] -= 1
                 ref[new] = 1
                 tables[k, ty, tx] = new
@@ -102,19 +104,25 @@ class GridSet:
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
     prior        log-odds of a cell never observed (l_0)
-    log_odds     whether the cells keep log-odds (LO); without them, 16 bytes a cell instead of 20: the
+    log_odds     whether the cells keep log-odds (LO); without them, 16 bytes a cell instead of 20 (+ 1, the state): the
                  counting model and mean hit points, all the scan matcher reads
+    occ_thr      the hits / visits above which a cell is occupied for the scan matcher: ``state`` (one byte a
+                 cell, the pool's tile ids) holds each cell's :func:`scanmatch.tiles.occupancy_state` for it
     """
 
     def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256,
-                 prior: float = 0.0, log_odds: bool = True):
+                 prior: float = 0.0, log_odds: bool = True, occ_thr: float = 0.1):
         self.prior = float(prior)
+        if not (0.0 < occ_thr < 1.0):   # > 0: a visit never raises a cell's state (the mapper relies on it)
+            raise ValueError(f"occ_thr must be in (0, 1), got {occ_thr!r}")
+        self.occ_thr = float(occ_thr)
         if resolution <= 0 or not math.isfinite(resolution):
             raise ValueError(f"resolution must be a positive number of metres, got {resolution!r}")
         self.resolution = float(resolution)
         self.tile_shift = int(tile_shift)
         self.tile_size = 1 << self.tile_shift
         self.pool = empty_pool(capacity, self.tile_shift, log_odds)
+        self.state = empty_state(capacity, self.tile_shift)
         self.ref = np.zeros(capacity, dtype=np.int32)
         self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
         self.free_top = np.array([capacity], dtype=np.int64)
@@ -144,7 +152,7 @@ class GridSet:
 
     @property
     def tile_bytes(self) -> int:
-        return self.tile_size * self.tile_size * self.pool.shape[3] * 4
+        return self.tile_size * self.tile_size * (self.pool.shape[3] * 4 + 1)
 
     def nbytes_in_use(self) -> int:
         return self.tiles_in_use * self.tile_bytes + self.tables.nbytes
@@ -167,6 +175,9 @@ class GridSet:
         pool = np.empty((new,) + self.pool.shape[1:], dtype=self.pool.dtype)   # tiles are set when allocated
         _move_rows(self.pool, pool)
         self.pool = pool
+        state = np.empty((new,) + self.state.shape[1:], dtype=np.uint8)
+        _move_rows(self.state, state)
+        self.state = state
         ref = np.zeros(new, dtype=np.int32)
         ref[:old] = self.ref
         self.ref = ref
@@ -221,8 +232,8 @@ class GridSet:
         inv_tile = 1.0 / (self.tile_size * self.resolution)
         while True:
             status, self._epoch = _make_writable(
-                self.pool, self.ref, self.free_stack, self.free_top, self.tables, which, self.tox, self.toy,
-                self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch, self.prior)
+                self.pool, self.state, self.ref, self.free_stack, self.free_top, self.tables, which, self.tox,
+                self.toy, self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch, self.prior)
             if status == 0:
                 return
             self._grow_pool(ends_x.shape[0] * 16)

@@ -33,7 +33,7 @@ from numba import njit, prange
 
 from rbpf.outputs import OCCUPIED_THRESH
 from rbpf.raycast import max_cells, ray_cells
-from scanmatch.tiles import HITS, LO, SX, SY, VISITS
+from scanmatch.tiles import HITS, LO, SX, SY, VISITS, occupancy_state
 
 
 # no-return rays stop at cells the map files call occupied
@@ -123,8 +123,8 @@ def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free, l_0, l_min,
-               l_max, nbuf, stop_lo):
+def _integrate(pool, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free,
+               l_0, l_min, l_max, nbuf, stop_lo):
     m = (1 << shift) - 1
     inv = 1.0 / res
     d_occ = l_occ - l_0
@@ -163,6 +163,11 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                     pool[t, j & m, i & m, VISITS] += 1.0
                 else:
                     _observe(pool, t, j & m, i & m, d_free, l_min, l_max, has_lo)
+                # one more visit only lowers hits / visits, and a cell never hit stays in state 0 (tested on its
+                # hits, in the cell just written, so the free cells' state bytes are not read)
+                if pool[t, j & m, i & m, HITS] > 0.0:
+                    state[t, j & m, i & m] = occupancy_state(pool[t, j & m, i & m, HITS],
+                                                             pool[t, j & m, i & m, VISITS], occ_thr)
         # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
         _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, False)
         for b in range(nb):
@@ -176,6 +181,8 @@ def _integrate(pool, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, n
                 pool[t, j & m, i & m, HITS] += 1.0
                 pool[t, j & m, i & m, SX] += x1 - i * res
                 pool[t, j & m, i & m, SY] += y1 - j * res
+                state[t, j & m, i & m] = occupancy_state(pool[t, j & m, i & m, HITS], pool[t, j & m, i & m, VISITS],
+                                                         occ_thr)
 
 
 def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorModel) -> None:
@@ -201,8 +208,8 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
-    _integrate(grids.pool, grids.tables, which, grids.tox, grids.toy, grids.tile_shift, grids.resolution,
-               lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
+    _integrate(grids.pool, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy, grids.tile_shift,
+               grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
                float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 
 

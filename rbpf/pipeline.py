@@ -316,7 +316,7 @@ def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
     from rbpf.grid import GridSet
     from rbpf.mapper import integrate_scan
 
-    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=log_odds)
+    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=log_odds, occ_thr=cfg.fullnessThreshold)
     model = sensor_model(cfg)
     which = np.zeros(1, dtype=np.int64)
     poses = np.asarray(poses, dtype=np.float64)
@@ -344,6 +344,9 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
     from rbpf.refine import refine_batch
     from scanmatch.score import PatchSlots, used_beams
 
+    if grids.occ_thr != cfg.fullnessThreshold:
+        raise ValueError(f"the map's cells are occupied above {grids.occ_thr}, the matcher's above "
+                         f"{cfg.fullnessThreshold}")
     out = traj.copy()
     rows = []
     patches = PatchSlots(CLIMB_GROUPS_PER_THREAD * numba.get_num_threads())
@@ -367,10 +370,10 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
             for c in range(4):
                 B[c, q, :m] = arrs[c]
             mounts[q] = mount
-        new = refine_batch(grids.pool, grids.tables[0], grids.tox, grids.toy, grids.tile_shift, grids.resolution,
-                           np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts, cfg.kernelSize,
-                           cfg.fullnessThreshold, cfg.sigma, cfg.lsigma, lstep, astep, iterations,
-                           cfg.minimumScore, REFINE_COARSE, *patches.get(max(n, 1)))
+        new = refine_batch(grids.pool, grids.state, grids.tables[0], grids.tox, grids.toy, grids.tile_shift,
+                           grids.resolution, np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts,
+                           cfg.kernelSize, cfg.sigma, cfg.lsigma, lstep, astep, iterations, cfg.minimumScore,
+                           REFINE_COARSE, *patches.get(max(n, 1)))
         out[idx] = new
 
     for k, scan in enumerate(_scan_source(scans, cfg, skip_bad_lines)):
@@ -532,7 +535,7 @@ class RunJob:
         write_trajectory(self.out_dir, st["stamps"], traj)
         # the final map: the best path re-integrated once with the known-pose mapper
         t0 = time.perf_counter()
-        grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior)
+        grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, occ_thr=cfg.fullnessThreshold)
         model = sensor_model(cfg)
         pose_of = dict(zip(upd_scans.tolist(), upd_poses))
         which = np.zeros(1, dtype=np.int64)

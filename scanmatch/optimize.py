@@ -9,7 +9,7 @@ ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 
 @njit(cache=True)
-def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
+def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma,
                lsigma, null_lik, lstep, astep, iterations, coarse, occ, mean, org):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
     raises the score, else halve the steps, ``iterations`` times.
@@ -31,15 +31,15 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
         ubx, uby, ufx, ufy = bx[::coarse].copy(), by[::coarse].copy(), fx[::coarse].copy(), fy[::coarse].copy()
     else:
         ubx, uby, ufx, ufy = bx, by, fx, fy
-    cur = score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, ubx, uby, ufx, ufy, kernel, occ_thr,
-                     s_eff, lsigma, null_lik)[0]
+    cur = score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, ubx, uby, ufx, ufy, kernel, s_eff,
+                     lsigma, null_lik)[0]
     evals = 1
     refinement = 0
     cx, cy, ct = x, y, th
     can_patch = occ.shape[0] >= bx.shape[0]
     patched = False
     if can_patch and s_eff <= sigma:
-        read_patches(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ_thr, occ, mean, org)
+        read_patches(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ, mean, org)
         patched = True
     back = -1   # after a move, its reverse leads back to the pose just left, which scored lower: skipped
     cand = np.empty((6, 3))
@@ -70,12 +70,12 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
             moves[nc] = move
             nc += 1
         if patched:
-            scores_patched(pool, table, tox, toy, shift, res, cand, nc, mount, bx, by, fx, fy, kernel, occ_thr,
-                           s_eff, occ, mean, org, work, got)
+            scores_patched(pool, st, table, tox, toy, shift, res, cand, nc, mount, bx, by, fx, fy, kernel, s_eff, occ,
+                           mean, org, work, got)
         else:
             for q in range(nc):
-                got[q] = score_pose(pool, table, tox, toy, shift, res, cand[q, 0], cand[q, 1], cand[q, 2], mount,
-                                    ubx, uby, ufx, ufy, kernel, occ_thr, s_eff, lsigma, null_lik)[0]
+                got[q] = score_pose(pool, st, table, tox, toy, shift, res, cand[q, 0], cand[q, 1], cand[q, 2], mount,
+                                    ubx, uby, ufx, ufy, kernel, s_eff, lsigma, null_lik)[0]
         evals += nc
         improved = False
         nx, ny, nt = cx, cy, ct
@@ -102,22 +102,22 @@ def hill_climb(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
             if s_eff <= sigma:
                 ubx, uby, ufx, ufy = bx, by, fx, fy
                 if can_patch:
-                    read_patches(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ_thr, occ, mean,
+                    read_patches(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ, mean,
                                  org)
                     patched = True
             if patched:
                 cand[0, 0] = cx
                 cand[0, 1] = cy
                 cand[0, 2] = ct
-                scores_patched(pool, table, tox, toy, shift, res, cand, 1, mount, bx, by, fx, fy, kernel, occ_thr,
-                               s_eff, occ, mean, org, work, got)
+                scores_patched(pool, st, table, tox, toy, shift, res, cand, 1, mount, bx, by, fx, fy, kernel, s_eff,
+                               occ, mean, org, work, got)
                 cur = got[0]
             else:
-                cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
-                                 occ_thr, s_eff, lsigma, null_lik)[0]
+                cur = score_pose(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
+                                 s_eff, lsigma, null_lik)[0]
             evals += 1
     if s_eff != sigma:
-        cur = score_pose(pool, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel, occ_thr,
-                         sigma, lsigma, null_lik)[0]
+        cur = score_pose(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel, sigma,
+                         lsigma, null_lik)[0]
         evals += 1
     return cx, cy, ct, cur, evals

@@ -1,9 +1,11 @@
 """Scan log-likelihood and score at a pose, evaluated lazily at the beam end points.
 
 For each used beam, the end point e is compared with the occupied cells in the (2 kernelSize + 1)^2 window
-around its cell: a cell counts when its counting-model occupancy exceeds ``occ_thr`` and the cell one
-diagonal step back along the beam (toward the laser) is not occupied (so a wall is matched from the side the
-beam saw). d is the distance from e to the nearest such cell's mean hit point. Per beam:
+around its cell: a cell counts when its counting-model occupancy exceeds the grid's ``occ_thr`` and the cell
+one diagonal step back along the beam (toward the laser) is not at or above it (so a wall is matched from the
+side the beam saw). The cells' states come from the grid's state array ``st``
+(:func:`scanmatch.tiles.occupancy_state`, kept by the mapper), so no cell's hits are divided by its visits
+here. d is the distance from e to the nearest such cell's mean hit point. Per beam:
 
     score      += exp(-d^2 / (2 sigma^2))                 (nothing when no cell is found)
     likelihood += -d^2 / lsigma, or null_lik / lsigma      when no cell is found
@@ -24,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from scanmatch.tiles import HITS, SX, SY, VISITS, tile_of
+from scanmatch.tiles import HITS, SX, SY, tile_of
 
 
 @njit(cache=True, inline="always")
@@ -37,9 +39,35 @@ def laser_frame(x, y, th, mount):
     return x + c * mount[0] - s * mount[1], y + s * mount[0] + c * mount[1], math.cos(lt), math.sin(lt)
 
 
+@njit(cache=True, inline="always")
+def _window_in_tile(pool, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey):
+    """_nearest_d2 for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile."""
+    best = math.inf
+    for xx in range(2 * kernel + 1):
+        a = a0 + xx
+        for yy in range(2 * kernel + 1):
+            c = c0 + yy
+            if st[t, c, a] != 2 or st[t, c + dj, a + di] != 0:
+                continue
+            h = pool[t, c, a, HITS]
+            mx = (ie - kernel + xx) * res + pool[t, c, a, SX] / h
+            my = (je - kernel + yy) * res + pool[t, c, a, SY] / h
+            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+            if d2 < best:
+                best = d2
+    return best
+
+
+@njit(cache=True, inline="always")
+def _in_one_tile(ie, je, di, dj, kernel, shift):
+    """Whether the window around cell (ie, je) and its back cells (di, dj) further on lie in one tile."""
+    return ((ie - kernel + min(di, 0)) >> shift == (ie + kernel + max(di, 0)) >> shift
+            and (je - kernel + min(dj, 0)) >> shift == (je + kernel + max(dj, 0)) >> shift)
+
+
 @njit(cache=True)
-def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
-               lsigma, null_lik):
+def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, lsigma,
+               null_lik):
     """(score, log-likelihood, beams matched) of the scan at robot pose (x, y, th).
 
     bx, by: used beams' end points in the laser frame; fx, fy: the points one cell diagonal back along each
@@ -63,33 +91,15 @@ def score_pose(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, f
         je = int(math.floor(ey * inv))
         di = int(math.floor(px * inv)) - ie
         dj = int(math.floor(py * inv)) - je
-        # the search of _nearest_d2, written out: called from here, even inlined, the climb ran 15-20 % slower
-        best = math.inf
-        for xx in range(-kernel, kernel + 1):
-            for yy in range(-kernel, kernel + 1):
-                i = ie + xx
-                j = je + yy
-                t = tile_of(table, tox, toy, shift, i, j)
-                if t < 0:
-                    continue
-                v = pool[t, j & m, i & m, VISITS]
-                if v <= 0.0:
-                    continue
-                h = pool[t, j & m, i & m, HITS]
-                if h / v <= occ_thr:
-                    continue
-                i2 = i + di
-                j2 = j + dj
-                t2 = tile_of(table, tox, toy, shift, i2, j2)
-                if t2 >= 0:
-                    v2 = pool[t2, j2 & m, i2 & m, VISITS]
-                    if v2 > 0.0 and pool[t2, j2 & m, i2 & m, HITS] / v2 >= occ_thr:
-                        continue
-                mx = i * res + pool[t, j & m, i & m, SX] / h
-                my = j * res + pool[t, j & m, i & m, SY] / h
-                d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-                if d2 < best:
-                    best = d2
+        if _in_one_tile(ie, je, di, dj, kernel, shift):
+            # most windows: one tile, looked up once
+            t = tile_of(table, tox, toy, shift, ie, je)
+            best = math.inf
+            if t >= 0:
+                best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel,
+                                       res, ex, ey)
+        else:
+            best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
         if best < math.inf:
             sc += math.exp(-best * ks)
             ll += -best * kl
@@ -121,8 +131,8 @@ PATCH = 12   # cells a side of the neighbourhood :func:`loglik_offsets` reads on
 
 
 @njit(cache=True)
-def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel, occ_thr,
-                   lsigma, null_lik, out):
+def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel, lsigma,
+                   null_lik, out):
     """``out[j]`` = the log-likelihood of :func:`score_pose` at pose (x, y, th) + offsets[j], for all j at once.
 
     The poses are close together (the improved proposal's grid around the mode), so each beam's end points
@@ -149,7 +159,7 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
     jes = np.empty(nj, dtype=np.int64)
     dis = np.empty(nj, dtype=np.int64)
     djs = np.empty(nj, dtype=np.int64)
-    occ = np.zeros((PATCH, PATCH), dtype=np.uint8)   # 2: hits / visits > occ_thr, 1: = occ_thr, 0: below
+    occ = np.zeros((PATCH, PATCH), dtype=np.uint8)   # the cells' states (st)
     pmx = np.zeros((PATCH, PATCH))
     pmy = np.zeros((PATCH, PATCH))
     for b in range(nb):
@@ -188,18 +198,11 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
                     t = tile_of(table, tox, toy, shift, i, jj)
                     if t < 0:
                         continue
-                    v = pool[t, jj & m, i & m, VISITS]
-                    if v <= 0.0:
-                        continue
-                    h = pool[t, jj & m, i & m, HITS]
-                    if h / v <= occ_thr:
-                        # the back-cell test is ">= occ_thr": a cell at exactly occ_thr blocks but is no match
-                        if h / v >= occ_thr:
-                            occ[a, bb] = 1
-                        continue
-                    occ[a, bb] = 2
-                    pmx[a, bb] = i * res + pool[t, jj & m, i & m, SX] / h
-                    pmy[a, bb] = jj * res + pool[t, jj & m, i & m, SY] / h
+                    occ[a, bb] = st[t, jj & m, i & m]
+                    if occ[a, bb] == 2:
+                        h = pool[t, jj & m, i & m, HITS]
+                        pmx[a, bb] = i * res + pool[t, jj & m, i & m, SX] / h
+                        pmy[a, bb] = jj * res + pool[t, jj & m, i & m, SY] / h
             for j in range(nj):
                 ex = exs[j]
                 ey = eys[j]
@@ -221,8 +224,8 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
                     out[j] += nohit
         else:
             for j in range(nj):
-                best = _nearest_d2(pool, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
-                                   djs[j], kernel, occ_thr)
+                best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
+                                   djs[j], kernel)
                 if best < math.inf:
                     out[j] += -best * kl
                 else:
@@ -230,30 +233,30 @@ def loglik_offsets(pool, table, tox, toy, shift, res, x, y, th, offsets, mount, 
 
 
 @njit(cache=True)
-def _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr):
+def _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel):
     """Squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit point of an occupied
-    cell in its window whose cell (di, dj) further on (toward the laser) is not occupied; inf when none."""
+    cell in its window whose cell (di, dj) further on (toward the laser) is not at or above occ_thr; inf when
+    none."""
+    if _in_one_tile(ie, je, di, dj, kernel, shift):
+        t = tile_of(table, tox, toy, shift, ie, je)
+        if t < 0:
+            return math.inf
+        return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel, res, ex,
+                               ey)
     best = math.inf
     for xx in range(-kernel, kernel + 1):
         for yy in range(-kernel, kernel + 1):
             i = ie + xx
             j = je + yy
             t = tile_of(table, tox, toy, shift, i, j)
-            if t < 0:
-                continue
-            v = pool[t, j & m, i & m, VISITS]
-            if v <= 0.0:
-                continue
-            h = pool[t, j & m, i & m, HITS]
-            if h / v <= occ_thr:
+            if t < 0 or st[t, j & m, i & m] != 2:
                 continue
             i2 = i + di
             j2 = j + dj
             t2 = tile_of(table, tox, toy, shift, i2, j2)
-            if t2 >= 0:
-                v2 = pool[t2, j2 & m, i2 & m, VISITS]
-                if v2 > 0.0 and pool[t2, j2 & m, i2 & m, HITS] / v2 >= occ_thr:
-                    continue
+            if t2 >= 0 and st[t2, j2 & m, i2 & m] != 0:
+                continue
+            h = pool[t, j & m, i & m, HITS]
             mx = i * res + pool[t, j & m, i & m, SX] / h
             my = j * res + pool[t, j & m, i & m, SY] / h
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
@@ -279,10 +282,10 @@ def patch_workspace(slots: int, beams: int):
 
 
 @njit(cache=True)
-def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ_thr, occ, mean, org):
-    """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their occupancy state
-    into ``occ[b]``, the mean hit point's offset from the cell corner (SX / HITS, SY / HITS, float32 as the
-    map computes it) into ``mean[b]``, and the patch's first cell into ``org[b]``."""
+def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org):
+    """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their state (``st``; 0
+    where never observed) into ``occ[b]``, the mean hit point's offset from the cell corner (SX / HITS,
+    SY / HITS, float32 as the map computes it) into ``mean[b]``, and the patch's first cell into ``org[b]``."""
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
@@ -294,8 +297,6 @@ def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ
         j0 = int(math.floor(ey * inv)) - half
         org[b, 0] = i0
         org[b, 1] = j0
-        # the cell decoding of loglik_offsets' patch, written out: through a shared inline helper returning
-        # (state, tile, hits), loglik_offsets ran 154 -> 259 us a proposal and this 295 -> 1903 ns a beam
         for a in range(PATCH_SIDE):
             i = i0 + a
             for cc in range(PATCH_SIDE):
@@ -304,22 +305,16 @@ def read_patches(pool, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ
                 t = tile_of(table, tox, toy, shift, i, j)
                 if t < 0:
                     continue
-                v = pool[t, j & m, i & m, VISITS]
-                if v <= 0.0:
-                    continue
-                h = pool[t, j & m, i & m, HITS]
-                if h / v <= occ_thr:
-                    if h / v >= occ_thr:
-                        occ[b, a, cc] = 1
-                    continue
-                occ[b, a, cc] = 2
-                mean[b, a, cc, 0] = pool[t, j & m, i & m, SX] / h
-                mean[b, a, cc, 1] = pool[t, j & m, i & m, SY] / h
+                occ[b, a, cc] = st[t, j & m, i & m]
+                if occ[b, a, cc] == 2:
+                    h = pool[t, j & m, i & m, HITS]
+                    mean[b, a, cc, 0] = pool[t, j & m, i & m, SX] / h
+                    mean[b, a, cc, 1] = pool[t, j & m, i & m, SY] / h
 
 
 @njit(cache=True)
-def scores_patched(pool, table, tox, toy, shift, res, poses, n, mount, bx, by, fx, fy, kernel, occ_thr, sigma,
-                   occ, mean, org, work, out):
+def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, by, fx, fy, kernel, sigma, occ, mean,
+                   org, work, out):
     """``out[j]`` = the score of :func:`score_pose` at ``poses[j]``, j < n, with each beam's cells read from its
     patch (:func:`read_patches`) where its window and back cells lie inside it, from the map where they do not.
     The poses are taken beam by beam (a beam's patch is read once for all of them); each pose's sum runs over
@@ -364,7 +359,7 @@ def scores_patched(pool, table, tox, toy, shift, res, poses, n, mount, bx, by, f
                         if d2 < best:
                             best = d2
             else:
-                best = _nearest_d2(pool, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel, occ_thr)
+                best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
             if best < math.inf:
                 out[j] += math.exp(-best * ks)
 

@@ -12,6 +12,10 @@ Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters, ``SX`
 points' offsets from the cell's lower-left corner (metres), so the mean hit point is
 ``(i * res + SX / HITS, j * res + SY / HITS)``, and last ``LO``, the log-odds of occupancy, which the scan
 matcher never reads.
+
+Beside the pool, the matcher's occupancy state of every cell, a uint8 array ``(M, T, T)`` with the pool's tile
+ids (:func:`occupancy_state` of the cell's counters, kept up to date by the mapper): the scan matcher tests
+cells against it instead of dividing hits by visits for every cell it looks at.
 """
 
 import numpy as np
@@ -31,6 +35,25 @@ def tile_of(table, tox, toy, shift, i, j):
     return table[ty, tx]
 
 
+@njit(cache=True, inline="always")
+def occupancy_state(hits, visits, occ_thr):
+    """2: hits / visits above ``occ_thr`` (occupied: a cell a beam end point may match), 1: equal to it (not a
+    match, but it blocks a match behind it), 0: below it or never visited."""
+    if visits <= 0.0:
+        return 0
+    r = hits / visits
+    if r > occ_thr:
+        return 2
+    if r >= occ_thr:
+        return 1
+    return 0
+
+
 def empty_pool(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarray:
     t = 1 << shift
     return np.zeros((n_tiles, t, t, NCH if log_odds else NCH - 1), dtype=np.float32)
+
+
+def empty_state(n_tiles: int, shift: int) -> np.ndarray:
+    t = 1 << shift
+    return np.zeros((n_tiles, t, t), dtype=np.uint8)

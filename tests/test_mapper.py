@@ -48,13 +48,14 @@ def test_integrate_matches_reference(seed):
 
 
 def test_maps_without_log_odds_count_the_same_to_the_bit():
-    """The particles' maps keep no log-odds (16 bytes a cell): their counting model and mean hit points equal
-    those of a full map fed the same scans, bit for bit, no-return rays and all."""
+    """The particles' maps keep no log-odds (16 bytes a cell + the state byte): their counting model and mean
+    hit points equal those of a full map fed the same scans, bit for bit, no-return rays and all."""
     rng = np.random.default_rng(9)
     model = SensorModel(max_range=8.0, max_urange=6.0)
     full = GridSet(2, 0.1, tile_shift=3)
     lean = GridSet(2, 0.1, tile_shift=3, log_odds=False)
-    assert full.log_odds and not lean.log_odds and lean.tile_bytes * 5 == full.tile_bytes * 4
+    assert full.log_odds and not lean.log_odds
+    assert (lean.tile_bytes, full.tile_bytes) == (64 * (16 + 1), 64 * (20 + 1))   # + the cell's state byte
     nb = 41
     angles = np.linspace(-2.0, 2.0, nb)
     for _ in range(8):
@@ -72,6 +73,42 @@ def test_maps_without_log_odds_count_the_same_to_the_bit():
             assert np.array_equal(a, b), ch
     with pytest.raises(ValueError, match="no log-odds"):
         lean.window(0, 0, 0, 4, 4, LO)
+
+
+def _state_ref(hits, visits, occ_thr):
+    """The matcher's cell state, computed the slow way: hits / visits divided in float32 (the pool's type)."""
+    if visits <= 0:
+        return 0
+    r = float(np.float32(hits) / np.float32(visits))
+    return 2 if r > occ_thr else 1 if r >= occ_thr else 0
+
+
+def test_cell_states_follow_the_counters():
+    """Every cell's state byte (what the scan matcher reads) equals the state of its counters after scans into
+    several maps, forks (shared tiles copied on the next write) and pool growth, for a threshold that
+    hits / visits meets exactly (0.5: one hit in two visits) as well as the default."""
+    for occ_thr in (0.5, 0.1):
+        rng = np.random.default_rng(4)
+        model = SensorModel(max_range=8.0, max_urange=6.0)
+        g = GridSet(3, 0.1, tile_shift=3, capacity=4, occ_thr=occ_thr)
+        nb = 41
+        angles = np.linspace(-2.0, 2.0, nb)
+        for step in range(12):
+            poses = np.array([[rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)]
+                              for _ in range(3)])
+            ranges = (3.0 + 0.3 * np.sin(3 * angles) + rng.normal(0, 0.05, nb)).astype(np.float32)
+            ranges[rng.random(nb) < 0.15] = np.inf
+            integrate_scan(g, [0, 1, 2], poses, np.zeros(3), ranges, angles, model)
+            if step % 4 == 3:
+                g.fork([0, 0, 1])
+        seen = set()
+        for t in np.unique(g.tables[g.tables >= 0]):
+            for a in range(g.tile_size):
+                for b in range(g.tile_size):
+                    want = _state_ref(g.pool[t, a, b, HITS], g.pool[t, a, b, VISITS], occ_thr)
+                    assert g.state[t, a, b] == want, (occ_thr, t, a, b)
+                    seen.add(want)
+        assert seen == {0, 1, 2} if occ_thr == 0.5 else seen >= {0, 2}
 
 
 def test_logodds_algebra_matches_the_seeds_formula():

@@ -28,6 +28,11 @@ def _slot(beams):
     return occ[0], mean[0], org[0]
 
 
+def _m(g):
+    """Map 0 of grid set g as the scan matcher's functions take it."""
+    return g.pool, g.state, g.tables[0], g.tox, g.toy, g.tile_shift, g.resolution
+
+
 def _map(poses, res=0.047):
     g = GridSet(1, res)
     cells = {}
@@ -48,8 +53,8 @@ def test_score_matches_reference():
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     for _ in range(20):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
-        got = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], np.zeros(3),
-                         bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
+        got = score_pose(*_m(g), p[0], p[1], p[2], np.zeros(3),
+                         bx, by, fx, fy, 1, 0.05, 0.075, -0.5)
         ref = score_ref(cells, RES, p, np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
 
@@ -64,14 +69,14 @@ def test_hill_climb_recovers_a_known_offset(offset, coarse):
     r, a = _scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     start = truth + offset
-    x, y, t, s, _ = hill_climb(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, start[0], start[1],
-                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5,
+    x, y, t, s, _ = hill_climb(*_m(g), start[0], start[1],
+                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.05, 0.075, -0.5, 0.05, 0.05, 5,
                                coarse, *_slot(bx.size))
     assert np.hypot(x - truth[0], y - truth[1]) < 0.02
     assert abs(t - truth[2]) < 0.01
     # the score returned is the full scan's, at the sharp sigma, at the pose returned
-    full = score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, x, y, t, np.zeros(3), bx, by, fx, fy,
-                      1, 0.1, 0.05, 0.075, -0.5)[0]
+    full = score_pose(*_m(g), x, y, t, np.zeros(3), bx, by, fx, fy,
+                      1, 0.05, 0.075, -0.5)[0]
     assert s == full
 
 
@@ -82,8 +87,8 @@ def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
     r, a = _scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     s = truth + (0.03, -0.02, 0.01)
-    args = (g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy,
-            1, 0.1, 0.05, 0.075, -0.5, 0.0125, 0.0125, 3)
+    args = (*_m(g), s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy,
+            1, 0.05, 0.075, -0.5, 0.0125, 0.0125, 3)
     assert hill_climb(*args, 1, *_slot(bx.size)) == hill_climb(*args, 4, *_slot(bx.size))
 
 
@@ -98,8 +103,8 @@ def test_climb_from_patches_equals_climb_from_the_map(coarse):
     rng = np.random.default_rng(11)
     for _ in range(12):
         s = truth + rng.normal(0, [0.08, 0.08, 0.05])
-        args = (g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, s[0], s[1], s[2], np.array([0.1, 0.0, 0.02]),
-                bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5, 0.05, 0.05, 5, coarse)
+        args = (*_m(g), s[0], s[1], s[2], np.array([0.1, 0.0, 0.02]),
+                bx, by, fx, fy, 1, 0.05, 0.075, -0.5, 0.05, 0.05, 5, coarse)
         assert hill_climb(*args, *_slot(bx.size)) == hill_climb(*args, *_slot(0))
 
 
@@ -112,18 +117,18 @@ def test_score_from_patches_equals_score_pose_to_the_bit():
     mount = np.array([0.2, -0.1, 0.05])
     occ, mean, org = _slot(bx.size)
     c = np.array([6.0, 2.5, 0.1]) + (0.012, -0.007, 0.004)
-    read_patches(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, c[0], c[1], c[2], mount, bx, by, 0.1,
-                 occ, mean, org)
+    read_patches(*_m(g), c[0], c[1], c[2], mount, bx, by, occ,
+                 mean, org)
     assert (occ == 2).any() and (occ == 0).any()
     rng = np.random.default_rng(7)
     for scale in (0.01, 0.3):
         for n in (1, 5, 6):
             poses = c + rng.normal(0, [scale, scale, scale / 3], (n, 3))
             got = np.empty(n)
-            scores_patched(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, poses, n, mount, bx, by, fx, fy, 1,
-                           0.1, 0.05, occ, mean, org, np.empty((n, 4)), got)
-            want = [score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], mount, bx, by,
-                               fx, fy, 1, 0.1, 0.05, 0.075, -0.5)[0] for p in poses]
+            scores_patched(*_m(g), poses, n, mount, bx, by, fx, fy, 1,
+                           0.05, occ, mean, org, np.empty((n, 4)), got)
+            want = [score_pose(*_m(g), p[0], p[1], p[2], mount, bx, by,
+                               fx, fy, 1, 0.05, 0.075, -0.5)[0] for p in poses]
             assert got.tolist() == want
 
 
@@ -163,8 +168,8 @@ def test_loglik_offsets_equal_score_pose_to_the_bit(spread):
     for _ in range(10):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
         got = np.empty(offsets.shape[0])
-        loglik_offsets(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0], p[1], p[2], offsets, mount,
-                       bx, by, fx, fy, 1, 0.1, 0.075, -0.5, got)
-        want = [score_pose(g.pool, g.tables[0], g.tox, g.toy, g.tile_shift, RES, p[0] + o[0], p[1] + o[1],
-                           p[2] + o[2], mount, bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)[1] for o in offsets]
+        loglik_offsets(*_m(g), p[0], p[1], p[2], offsets, mount,
+                       bx, by, fx, fy, 1, 0.075, -0.5, got)
+        want = [score_pose(*_m(g), p[0] + o[0], p[1] + o[1],
+                           p[2] + o[2], mount, bx, by, fx, fy, 1, 0.05, 0.075, -0.5)[1] for o in offsets]
         assert got.tolist() == want
