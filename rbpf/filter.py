@@ -162,6 +162,7 @@ class ParticleFilter:
         self.acc = np.zeros(n)
         self.tree = PathTree()
         self.nodes = np.full(n, -1, dtype=np.int64)
+        self._prune_at = 64 * n
         self.offsets = proposal_offsets(cfg)
         self.last_odom = None
         self.updates = 0
@@ -229,8 +230,11 @@ class ParticleFilter:
             self.logw = np.zeros(self.n)
             self.resamplings += 1
             resampled = True
-        if self.tree.size > 64 * self.n:
+        if self.tree.size > self._prune_at:
             self.nodes = self.tree.prune(self.nodes)
+            # the live paths alone outgrow any fixed bound (a long log's common trunk): prune again when the
+            # tree has doubled, so pruning costs O(1) per node however long the log
+            self._prune_at = max(64 * self.n, 2 * self.tree.size)
         tm["resampling"] += time.perf_counter() - t5
         self.last_odom = np.array(scan.odom, dtype=np.float64)
         self.updates += 1
