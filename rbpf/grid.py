@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from rbpf.raycast import ray_cells
 from scanmatch.tiles import HITS, LO, NCH, SX, SY, VISITS, empty_pool, empty_state
@@ -44,58 +44,103 @@ def _release(tables, ref, free_stack, free_top):
                         free_top[0] += 1
 
 
-@njit(cache=True)
-def _make_writable(pool, state, ref, free_stack, free_top, tables, which, tox, toy, tshift, lx, ly, ends_x,
-                   ends_y, inv_tile, seen, epoch, prior):
-    """Give each map ``which[k]`` private tiles along its rays (laser at (lx[k], ly[k]), beam ends
-    ends_x/ends_y[k, b], NaN = no ray). Returns 0, or 1 when the pool ran out of free tiles (call again
-    after growing it: the work done so far stays done)."""
-    tsize = 1 << tshift
+@njit(cache=True, parallel=True)
+def _foreign_tiles(ref, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y, inv_tile, out_x, out_y, counts):
+    """The tiles along the rays of each map ``which[q]`` (laser at (lx[q], ly[q]), beam ends ends_x/ends_y[q, b],
+    NaN = no ray) that are not its own yet (never observed, or shared), in ray order, a tile met again at once
+    listed once: table indices into out_x/out_y[q, :counts[q]]; counts[q] = -1 when the row is too short. The
+    maps in parallel: nothing is written but the lists."""
     ntx = tables.shape[2]
     nty = tables.shape[1]
-    buf_i = np.empty(8192, dtype=np.int64)  # a ray crosses fewer tiles than this (4096 tiles = 6.5 km)
-    buf_j = np.empty(8192, dtype=np.int64)
-    for q in range(which.shape[0]):
+    cap = out_x.shape[1]
+    for q in prange(which.shape[0]):
         k = which[q]
-        epoch += 1
+        buf_i = np.empty(8192, dtype=np.int64)  # a ray crosses fewer tiles than this (4096 tiles = 6.5 km)
+        buf_j = np.empty(8192, dtype=np.int64)
         u0 = lx[q] * inv_tile
         v0 = ly[q] * inv_tile
+        c = 0
+        px = -1
+        py = -1
         for b in range(ends_x.shape[1]):
+            if c < 0:
+                break
             ex = ends_x[q, b]
             if ex != ex:
                 continue
             n = ray_cells(u0, v0, ex * inv_tile, ends_y[q, b] * inv_tile, buf_i, buf_j)
-            for c in range(n):
-                tx = buf_i[c] - tox
-                ty = buf_j[c] - toy
+            for r in range(n):
+                tx = buf_i[r] - tox
+                ty = buf_j[r] - toy
                 if tx < 0 or ty < 0 or tx >= ntx or ty >= nty:
                     continue
-                if seen[ty, tx] == epoch:
-                    continue
                 t = tables[k, ty, tx]
-                if t >= 0 and ref[t] == 1:
-                    seen[ty, tx] = epoch
+                if (t >= 0 and ref[t] == 1) or (tx == px and ty == py):
                     continue
-                if free_top[0] == 0:
-                    return 1, epoch
-                free_top[0] -= 1
-                new = free_stack[free_top[0]]
-                if t < 0:
-                    for a in range(tsize):
-                        for bb in range(tsize):
-                            for ch in range(pool.shape[3]):
-                                pool[new, a, bb, ch] = 0.0
-                            if pool.shape[3] > LO:
-                                pool[new, a, bb, LO] = prior
-                            state[new, a, bb] = 0
-                else:
-                    pool[new] = pool[t]
-                    state[new] = state[t]
-                    ref[t] -= 1
-                ref[new] = 1
-                tables[k, ty, tx] = new
+                if c == cap:
+                    c = -1
+                    break
+                out_x[q, c] = tx
+                out_y[q, c] = ty
+                c += 1
+                px = tx
+                py = ty
+        counts[q] = c
+
+
+@njit(cache=True)
+def _make_writable(ref, free_stack, free_top, tables, which, out_x, out_y, counts, seen, epoch, dst, src):
+    """Give each map ``which[q]`` private tiles for those :func:`_foreign_tiles` listed for it, in order (a tile
+    shared with a map done before may have become its own since): a free tile each, to be filled
+    (:func:`_fill_tiles`) from the shared one, ``src``, or as never observed, -1. Returns (0 or 1 when the
+    pool ran out of free tiles: list again and call again after growing it, the work done so far stays done,
+    epoch, tiles handed out into dst/src)."""
+    nd = 0
+    for q in range(which.shape[0]):
+        k = which[q]
+        epoch += 1
+        for c in range(counts[q]):
+            tx = out_x[q, c]
+            ty = out_y[q, c]
+            if seen[ty, tx] == epoch:
+                continue
+            t = tables[k, ty, tx]
+            if t >= 0 and ref[t] == 1:
                 seen[ty, tx] = epoch
-    return 0, epoch
+                continue
+            if free_top[0] == 0:
+                return 1, epoch, nd
+            free_top[0] -= 1
+            new = free_stack[free_top[0]]
+            dst[nd] = new
+            src[nd] = t
+            nd += 1
+            if t >= 0:
+                ref[t] -= 1   # still >= 1: a source is not freed before it is copied
+            ref[new] = 1
+            tables[k, ty, tx] = new
+            seen[ty, tx] = epoch
+    return 0, epoch, nd
+
+
+@njit(cache=True, parallel=True)
+def _fill_tiles(pool, state, dst, src, nd, prior):
+    """Tile dst[d] := a copy of tile src[d], or never observed where src[d] = -1 (the tiles in parallel: the
+    destinations were free, so none is a source)."""
+    for d in prange(nd):
+        new = dst[d]
+        t = src[d]
+        if t < 0:
+            for a in range(pool.shape[1]):
+                for bb in range(pool.shape[2]):
+                    for ch in range(pool.shape[3]):
+                        pool[new, a, bb, ch] = 0.0
+                    if pool.shape[3] > LO:
+                        pool[new, a, bb, LO] = prior
+                    state[new, a, bb] = 0
+        else:
+            pool[new] = pool[t]
+            state[new] = state[t]
 
 
 class GridSet:
@@ -131,6 +176,7 @@ class GridSet:
         self.tables = np.full((n_maps, 1, 1), -1, dtype=np.int32)
         self._seen = np.zeros((1, 1), dtype=np.int64)
         self._epoch = 0
+        self._lists = (np.empty((0, 1024), dtype=np.int32),) * 2   # make_writable's tile lists, kept
 
     # ---- sizes -------------------------------------------------------------------------------------
     @property
@@ -230,10 +276,24 @@ class GridSet:
         """Private tiles for maps ``which`` along rays from (lx[q], ly[q]) to ends (NaN = no ray)."""
         which = np.ascontiguousarray(which, dtype=np.int64)
         inv_tile = 1.0 / (self.tile_size * self.resolution)
+        n = which.shape[0]
         while True:
-            status, self._epoch = _make_writable(
-                self.pool, self.state, self.ref, self.free_stack, self.free_top, self.tables, which, self.tox,
-                self.toy, self.tile_shift, lx, ly, ends_x, ends_y, inv_tile, self._seen, self._epoch, self.prior)
+            # the tiles to copy or create are found for all maps in parallel, then handed out in order
+            if self._lists[0].shape[0] < n:
+                self._lists = tuple(np.empty((n, self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
+            counts = np.empty(n, dtype=np.int64)
+            _foreign_tiles(self.ref, self.tables, which, self.tox, self.toy, self.tile_shift, lx, ly, ends_x, ends_y,
+                           inv_tile, self._lists[0], self._lists[1], counts)
+            if (counts < 0).any():
+                self._lists = tuple(np.empty((n, 2 * self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
+                continue
+            m = int(counts.sum())
+            dst = np.empty(m, dtype=np.int32)
+            src = np.empty(m, dtype=np.int32)
+            status, self._epoch, nd = _make_writable(self.ref, self.free_stack, self.free_top, self.tables, which,
+                                                     self._lists[0], self._lists[1], counts, self._seen, self._epoch,
+                                                     dst, src)
+            _fill_tiles(self.pool, self.state, dst, src, nd, self.prior)
             if status == 0:
                 return
             self._grow_pool(ends_x.shape[0] * 16)
