@@ -17,8 +17,9 @@ from rbpf.poses import compose, relative
 
 SOURCES = ("wheel", "kiss-icp", "fused")
 
-# motion-model noise when the motion input is kiss-icp (used when srr/srt/str/stt are all left at GMapping's
-# wheel-odometry defaults): scan-to-map registration drifts far less than wheels, so the proposal is narrower
+# motion-model noise when the motion input is kiss-icp alone (used when srr/srt/str/stt are all left at
+# GMapping's wheel-odometry defaults): scan-to-map registration drifts less than wheels where it converges, so
+# the proposal is narrower. Not for "fused", which keeps the wheel noise (see rbpf.pipeline.effective_config)
 NOISE_KEYS = ("srr", "srt", "str", "stt")
 KISS_MOTION_NOISE = {"srr": 0.05, "srt": 0.1, "str": 0.05, "stt": 0.1}
 

@@ -25,11 +25,14 @@ def resolve_log(log) -> str:
 
 
 def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Config:
-    """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry and
-    the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise."""
+    """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry alone
+    and the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise. ``fused`` keeps the
+    wheel noise: where the registration is rejected its increment is the wheels', and where it is accepted it
+    can still be off by more than the narrow noise allows (fr079, 30 particles: 0.35 m with the narrow noise,
+    0.039 m with the wheel noise)."""
     from rbpf.odometry import KISS_MOTION_NOISE, wheel_motion_noise
 
-    if cfg.odometry != "wheel" and all(getattr(cfg, k) == v for k, v in wheel_motion_noise().items()):
+    if cfg.odometry == "kiss-icp" and all(getattr(cfg, k) == v for k, v in wheel_motion_noise().items()):
         cfg = cfg.replace(**KISS_MOTION_NOISE)
     if cfg.maxRange is not None and cfg.maxUrange is not None:
         return cfg

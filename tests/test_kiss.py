@@ -109,5 +109,7 @@ def test_motion_noise_follows_the_odometry_source():
     assert effective_config(wheel, "unused").srr == 0.1
     kiss = effective_config(Config(odometry="kiss-icp", maxRange=30, maxUrange=20), "unused")
     assert (kiss.srr, kiss.srt, kiss.str, kiss.stt) == (0.05, 0.1, 0.05, 0.1)
-    own = effective_config(Config(odometry="fused", srr=0.05, maxRange=30, maxUrange=20), "unused")
+    fused = effective_config(Config(odometry="fused", maxRange=30, maxUrange=20), "unused")
+    assert (fused.srr, fused.srt, fused.str, fused.stt) == (0.1, 0.2, 0.1, 0.2)   # the wheels' noise
+    own = effective_config(Config(odometry="kiss-icp", srr=0.05, maxRange=30, maxUrange=20), "unused")
     assert own.srr == 0.05 and own.stt == 0.2                   # the user's own noise is kept
