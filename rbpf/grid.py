@@ -177,6 +177,7 @@ class GridSet:
         self._seen = np.zeros((1, 1), dtype=np.int64)
         self._epoch = 0
         self._lists = (np.empty((0, 1024), dtype=np.int32),) * 2   # make_writable's tile lists, kept
+        self.peak_in_use = 0   # the most tiles in use at once (checked after each make_writable)
 
     # ---- sizes -------------------------------------------------------------------------------------
     @property
@@ -295,6 +296,7 @@ class GridSet:
                                                      dst, src)
             _fill_tiles(self.pool, self.state, dst, src, nd, self.prior)
             if status == 0:
+                self.peak_in_use = max(self.peak_in_use, self.tiles_in_use)
                 return
             self._grow_pool(ends_x.shape[0] * 16)
 

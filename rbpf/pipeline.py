@@ -589,6 +589,7 @@ class RunJob:
             "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},
             "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
             "read": st["stats"].as_dict(), "map": info, "map_quality": map_quality(prob),
-            "tiles_peak": pf.grids.capacity, "stages_s": dict(pf.times),
+            "tiles_peak": pf.grids.peak_in_use, "tile_bytes": pf.grids.tile_bytes,
+            "maps_mb_peak": pf.grids.peak_in_use * pf.grids.tile_bytes / 2**20, "stages_s": dict(pf.times),
             "interrupted": getattr(self, "interrupted", None),
         }

@@ -3,7 +3,8 @@
 
 Each run is a fresh subprocess (so peak RSS is its own) with a warm numba cache; the JIT compile time is
 measured separately as (cold-cache wall - warm-cache wall) of one small run. Prints a table and, with
---json, writes all figures.
+--json, writes all figures. "maps MB" is the particles' tiles at their peak (tiles in use x bytes a tile);
+the rest of the peak RSS is the interpreter, numba, the log's scans and the outputs.
 
     python scripts/bench.py ../shared/datasets/intel/intel.clf --particles 1 10 30 100 300 \
         --relations ../shared/datasets/intel/intel.relations --linearUpdate 0.5 --angularUpdate 0.5
@@ -37,7 +38,7 @@ m = RunJob(args["log"], args["out"], cfg, progress=False).run()
 out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "import_s": t_import,
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
        "scans": m["scans"], "updates": m["updates"], "resamplings": m["resamplings"],
-       "stages_s": m["stages_s"], "log_duration_s": None}
+       "stages_s": m["stages_s"], "maps_mb_peak": m["maps_mb_peak"], "log_duration_s": None}
 if args.get("relations"):
     from rbpf.evaluate import evaluate_files
     out["eval"] = evaluate_files(os.path.join(args["out"], "trajectory.txt"), args["relations"])
@@ -76,7 +77,7 @@ def run_child(log, out, config, relations=None, env=None):
     return json.loads(line[6:])
 
 
-HEADER = (f"{'variant':<16} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
+HEADER = (f"{'variant':<16} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'maps MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
           f"{'motion':>6} {'match':>6} {'prop':>6} {'wts':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
 
 
@@ -84,7 +85,7 @@ def _row(r) -> str:
     st = r["stages_s"]
     e = r.get("eval", {})
     return (f"{r.get('variant', ''):<16.16} {r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
-            f"{r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
+            f"{r.get('maps_mb_peak', float('nan')):>8.0f} {r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
             f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('motion', 0):>6.1f} {st.get('matching', 0):>6.1f} "
             f"{st.get('proposal', 0):>6.1f} {st.get('weights', 0):>6.1f} {st.get('mapping', 0):>6.1f} "
             f"{st.get('resampling', 0):>6.1f} "

@@ -35,6 +35,8 @@ def test_counts_return_to_zero_and_tiles_are_reused():
     for k in range(5):
         integrate_scan(g, [k], np.array([[0.1 * k, 0.0, 0.0]]), np.zeros(3), r, a, MODEL)
     peak_cap = g.capacity
+    peak_use = g.tiles_in_use
+    assert g.peak_in_use == peak_use                     # the most tiles held at once, so far now
     g.fork([2])          # drop all but one
     live = set(g.tables[0][g.tables[0] >= 0].tolist())
     assert all(g.ref[t] == 1 for t in live)
@@ -45,6 +47,7 @@ def test_counts_return_to_zero_and_tiles_are_reused():
     # reuse: the pool does not grow for the same work again
     integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
     assert g.capacity == peak_cap
+    assert g.peak_in_use == peak_use > g.tiles_in_use    # a peak is kept when tiles are freed
 
 
 def test_grows_in_every_direction():
