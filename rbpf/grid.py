@@ -273,6 +273,19 @@ class GridSet:
         _release(self.tables, self.ref, self.free_stack, self.free_top)
         self.tables = np.full_like(self.tables, -1)
 
+    def discard(self) -> None:
+        """Drop every map and the pool with them, handing its memory back (the particles' maps once the run is
+        over and the final map is built on its own); sizes and ``peak_in_use`` stay readable."""
+        n = self.n_maps
+        self.pool = empty_pool(0, self.tile_shift, self.log_odds)
+        self.state = empty_state(0, self.tile_shift)
+        self.ref = np.zeros(0, dtype=np.int32)
+        self.free_stack = np.zeros(0, dtype=np.int32)
+        self.free_top = np.zeros(1, dtype=np.int64)
+        self.tables = np.full((n, 1, 1), -1, dtype=np.int32)
+        self._seen = np.zeros((1, 1), dtype=np.int64)
+        self._lists = (np.empty((0, 1024), dtype=np.int32),) * 2
+
     def make_writable(self, which, lx, ly, ends_x, ends_y) -> None:
         """Private tiles for maps ``which`` along rays from (lx[q], ly[q]) to ends (NaN = no ray)."""
         which = np.ascontiguousarray(which, dtype=np.int64)

@@ -536,6 +536,9 @@ class RunJob:
         upd_scans, upd_poses = pf.tree.path(pf.nodes[best])
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
         write_trajectory(self.out_dir, st["stamps"], traj)
+        # the particles' maps are done with (the viewer's last frame reads the paths, not the maps): their memory
+        # goes back before the final map and the refinement take theirs
+        pf.grids.discard()
         # the final map: the best path re-integrated once with the known-pose mapper
         t0 = time.perf_counter()
         grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, occ_thr=cfg.fullnessThreshold)

@@ -84,3 +84,20 @@ def test_pool_growth_moves_every_tile():
         dst = np.empty((50, 8, 8, 5), dtype=np.float32)
         _move_rows(src, dst, chunk_bytes=chunk)
         np.testing.assert_array_equal(dst[:37], want)
+
+
+def test_discard_hands_the_pool_back_and_the_set_stays_usable():
+    r, a = _scan()
+    g = GridSet(2, 0.1, tile_shift=3)
+    integrate_scan(g, [0, 1], np.zeros((2, 3)), np.zeros(3), r, a, MODEL)
+    peak = g.peak_in_use
+    assert peak > 0 and g.capacity > 0
+    g.discard()
+    assert g.capacity == 0 and g.tiles_in_use == 0 and g.pool.nbytes == 0 and g.state.nbytes == 0
+    assert g.peak_in_use == peak and g.n_maps == 2
+    assert np.all(g.window(0, -60, -60, 120, 120) == 0.0)          # no map left
+    # written again, it holds what a new set would
+    fresh = GridSet(2, 0.1, tile_shift=3)
+    for s in (g, fresh):
+        integrate_scan(s, [1], np.array([[0.2, 0.1, 0.3]]), np.zeros(3), r, a, MODEL)
+    np.testing.assert_array_equal(g.window(1, -60, -60, 120, 120), fresh.window(1, -60, -60, 120, 120))
