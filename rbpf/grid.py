@@ -166,18 +166,22 @@ class GridSet:
         self.resolution = float(resolution)
         self.tile_shift = int(tile_shift)
         self.tile_size = 1 << self.tile_shift
+        self.tox = 0
+        self.toy = 0
+        self._epoch = 0
+        self.peak_in_use = 0   # the most tiles in use at once (checked after each make_writable)
+        self._empty(n_maps, capacity, log_odds)
+
+    def _empty(self, n_maps: int, capacity: int, log_odds: bool) -> None:
+        """No map, and a pool of ``capacity`` free tiles."""
         self.pool = empty_pool(capacity, self.tile_shift, log_odds)
         self.state = empty_state(capacity, self.tile_shift)
         self.ref = np.zeros(capacity, dtype=np.int32)
         self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
         self.free_top = np.array([capacity], dtype=np.int64)
-        self.tox = 0
-        self.toy = 0
         self.tables = np.full((n_maps, 1, 1), -1, dtype=np.int32)
         self._seen = np.zeros((1, 1), dtype=np.int64)
-        self._epoch = 0
         self._lists = (np.empty((0, 1024), dtype=np.int32),) * 2   # make_writable's tile lists, kept
-        self.peak_in_use = 0   # the most tiles in use at once (checked after each make_writable)
 
     # ---- sizes -------------------------------------------------------------------------------------
     @property
@@ -276,15 +280,7 @@ class GridSet:
     def discard(self) -> None:
         """Drop every map and the pool with them, handing its memory back (the particles' maps once the run is
         over and the final map is built on its own); sizes and ``peak_in_use`` stay readable."""
-        n = self.n_maps
-        self.pool = empty_pool(0, self.tile_shift, self.log_odds)
-        self.state = empty_state(0, self.tile_shift)
-        self.ref = np.zeros(0, dtype=np.int32)
-        self.free_stack = np.zeros(0, dtype=np.int32)
-        self.free_top = np.zeros(1, dtype=np.int64)
-        self.tables = np.full((n, 1, 1), -1, dtype=np.int32)
-        self._seen = np.zeros((1, 1), dtype=np.int64)
-        self._lists = (np.empty((0, 1024), dtype=np.int32),) * 2
+        self._empty(self.n_maps, 0, self.log_odds)
 
     def make_writable(self, which, lx, ly, ends_x, ends_y) -> None:
         """Private tiles for maps ``which`` along rays from (lx[q], ly[q]) to ends (NaN = no ray)."""
