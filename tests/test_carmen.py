@@ -83,7 +83,17 @@ def test_time_order_restored_and_duplicates_dropped(tmp_path):
     r = open_log(_write(tmp_path, "".join(lines)))
     got = [s.stamp_str for s in r]
     assert got == ["1.000000", "1.200000", "1.500000", "1.900000", "2.000000"]
-    assert r.stats.skipped["duplicate timestamp"] == 1
+    assert r.stats.skipped["duplicate scan"] == 1
+
+
+def test_scans_that_only_share_a_printed_timestamp_are_kept(tmp_path):
+    # csail's corrected log prints every timestamp as 1.13486e+09: its scans differ, so none is a duplicate
+    lines = [_flaser(3, [1, 1, k], (k, 0, 0), (k, 0, 0), "1.13486e+09") for k in (1, 2, 2, 3)]
+    r = open_log(_write(tmp_path, "".join(lines)))
+    got = [s.odom[0] for s in r]
+    assert got == [1.0, 2.0, 3.0]
+    assert r.stats.skipped["duplicate scan"] == 1 and r.stats.shared_stamp == 2
+    assert r.stats.as_dict()["scans_sharing_a_timestamp"] == 2
 
 
 def test_gzip_is_read(tmp_path):

@@ -57,6 +57,7 @@ class ReadStats:
     odom_source: Counter = field(default_factory=Counter)
     comments: int = 0
     scans: int = 0
+    shared_stamp: int = 0      # scans kept although their timestamp reads as the previous scan's
 
     def as_dict(self) -> dict:
         return {
@@ -66,6 +67,7 @@ class ReadStats:
             "odometry_source": dict(self.odom_source),
             "comments": self.comments,
             "scans": self.scans,
+            "scans_sharing_a_timestamp": self.shared_stamp,
         }
 
     def skipped_summary(self) -> str:
@@ -252,18 +254,23 @@ class CarmenReader:
         newest = -math.inf
         last_emitted = -math.inf
         last_str = None
+        last_scan = None   # (ranges, robot pose) of the scan emitted last
         seq = 0
         st = self.stats
 
         def emit(item):
-            nonlocal last_emitted, last_str
+            nonlocal last_emitted, last_str, last_scan
             stamp, _, (stamp_str, ranges, angles, mount, robot, max_range, lineno) = item
             if stamp < last_emitted:
                 st.skipped["out of time order beyond the reorder window"] += 1
                 return None
             if stamp_str == last_str:
-                st.skipped["duplicate timestamp"] += 1
-                return None
+                if np.array_equal(ranges, last_scan[0]) and np.array_equal(robot, last_scan[1]):
+                    st.skipped["duplicate scan"] += 1
+                    return None
+                # the same printed time but another scan: a log whose timestamps are printed too coarsely
+                # (csail's corrected log: "1.13486e+09" for every line) keeps its scans
+                st.shared_stamp += 1
             if odom_t and self.odom_source == "odom":
                 odom, how = self._odom_at(stamp, odom_t, odom_p)
                 st.odom_source[how] += 1
@@ -275,7 +282,7 @@ class CarmenReader:
                 st.odom_source["laser line"] += 1
             if odom_t and self.reverse_fix:
                 odom = self._unreverse(stamp, odom, odom_t, odom_p)
-            last_emitted, last_str = stamp, stamp_str
+            last_emitted, last_str, last_scan = stamp, stamp_str, (ranges, robot)
             # drop odometry that no later scan can need
             cut = bisect.bisect_left(odom_t, stamp - self.reorder_window - self.max_odom_gap)
             if cut > 1000:
