@@ -188,10 +188,12 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
         relations = find_relations(log)
     elif not os.path.isfile(relations):
         raise InputError(f"{relations}: no such relations file")
-    runs = [("odometry", lambda d: MapJob(log, d, cfg, skip_bad_lines=skip_bad_lines, progress=progress).run()),
+    # the first map is the log's own odometry whatever the filter's motion input ("none" has no poses of its own)
+    odo = cfg.replace(odometry="wheel") if cfg.odometry == "none" else cfg
+    runs = [("odometry", lambda d: MapJob(log, d, odo, skip_bad_lines=skip_bad_lines, progress=progress).run()),
             ("filter", lambda d: RunJob(log, d, cfg, skip_bad_lines=skip_bad_lines, progress=progress).run())]
     if scan_matching:
-        sm = cfg.replace(odometry="kiss-icp" if cfg.odometry == "wheel" else cfg.odometry)
+        sm = cfg.replace(odometry="kiss-icp" if cfg.odometry in ("wheel", "none") else cfg.odometry)
         runs.append(("scan matching",
                      lambda d: MapJob(log, d, sm, skip_bad_lines=skip_bad_lines, progress=progress).run()))
     panels, figures = [], {}

@@ -67,7 +67,7 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
 
 @njit(cache=True, parallel=True)
 def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, i0,
-             i1, i2, srr, srt, str_, stt, mm, mount, bx, by, fx, fy, kernel, sigma, lsigma):
+             i1, i2, srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma):
     """The improved proposal for every particle; (i0, i1, i2) is the odometry increment in the form of motion
     model ``mm`` (:mod:`rbpf.motion`)."""
     n = prev.shape[0]
@@ -82,7 +82,7 @@ def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, m
             # optional: a mode the motion model rules out (beyond ``gate`` sigmas of the odometry prediction)
             # counts as a failed match
             lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
-                                     i0, i1, i2, srr, srt, str_, stt, mm)
+                                     i0, i1, i2, srr, srt, str_, stt, mm, fxy, fth)
             good = lpm > -0.5 * gate * gate
         if good:
             a = np.empty(nk)
@@ -94,7 +94,7 @@ def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, m
                 qy = mode[k, 1] + offsets[j, 1]
                 qt = mode[k, 2] + offsets[j, 2]
                 lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, i0, i1, i2,
-                                        srr, srt, str_, stt, mm)
+                                        srr, srt, str_, stt, mm, fxy, fth)
                 a[j] += lp
             amax = a.max()
             w = np.exp(a - amax)
@@ -164,6 +164,10 @@ class ParticleFilter:
         self.nodes = np.full(n, -1, dtype=np.int64)
         self._prune_at = 64 * n
         self.offsets = proposal_offsets(cfg)
+        # the motion noise's floors (translation m, rotation rad): without odometry the increment is a
+        # constant-velocity prediction, wrong by about cvSigmaXY / cvSigmaTheta per update however slow
+        self.floors = ((float(cfg.cvSigmaXY), float(cfg.cvSigmaTheta)) if cfg.odometry == "none"
+                       else (motion.SIGMA_FLOOR, motion.SIGMA_FLOOR))
         self.last_odom = None
         self.updates = 0
         self.resamplings = 0
@@ -179,6 +183,19 @@ class ParticleFilter:
     def best(self) -> int:
         return int(np.argmax(self.acc))
 
+    def recent_path(self, m: int):
+        """((scan index, pose) m updates back, (scan index, pose) now) on the best particle's path; the root
+        where the path is shorter."""
+        tree = self.tree
+        node = int(self.nodes[self.best()])
+        q = node
+        for _ in range(m):
+            up = int(tree.parent[q])
+            if up < 0:
+                break
+            q = up
+        return (int(tree.scan[q]), tree.pose[q].copy()), (int(tree.scan[node]), tree.pose[node].copy())
+
     def update(self, scan, scan_index: int) -> dict:
         cfg, tm = self.cfg, self.times
         mount = np.ascontiguousarray(scan.laser_pose, dtype=np.float64)
@@ -191,7 +208,7 @@ class ParticleFilter:
             inc = motion.increment(self.last_odom, scan.odom, mm)
             noise = self.rng.standard_normal((self.n, 3))
             gauss = self.rng.standard_normal((self.n, 3))
-            moved = motion.sample(self.poses, *inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm)
+            moved = motion.sample(self.poses, *inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors)
             t1 = time.perf_counter()
             tm["motion"] += t1 - t0
             bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
@@ -204,8 +221,8 @@ class ParticleFilter:
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,
                                       moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, *inc,
-                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, mount, bx, by, fx, fy, cfg.kernelSize,
-                                      cfg.sigma, cfg.lsigma)
+                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors, mount, bx, by, fx, fy,
+                                      cfg.kernelSize, cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()
             tm["proposal"] += t3 - t2
             self.poses = new

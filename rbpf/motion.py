@@ -7,8 +7,10 @@ noise standard deviations are
     rot2:  stt |rot2| + srt |trans|
 with the parameters as GMapping's motion model applies them (srr: translation from translation, str:
 translation from rotation, srt: rotation from translation, stt: rotation from rotation; its ROS
-documentation swaps the descriptions of srt and str, its code does this), and a small floor so a standing
-robot still has a proper density.
+documentation swaps the descriptions of srt and str, its code does this), and a floor added to each
+(``fxy`` to the translations, ``fth`` to the rotations): SIGMA_FLOOR by default, so a standing robot still has
+a proper density; without odometry (``odometry = "none"``) the increment is a constant-velocity prediction,
+and the floors are its error per update (``cvSigmaXY``, ``cvSigmaTheta``).
 
 Two forms, ``motionModel`` in the config:
 - ``"local"`` (default): the increment is (forward, left, turn) in the frame of the previous pose, each with
@@ -59,10 +61,10 @@ def decompose(ax, ay, at, bx, by, bt):
 
 
 @njit(cache=True, inline="always")
-def sigmas(rot1, trans, rot2, srr, srt, str_, stt):
-    s1 = stt * abs(rot1) + srt * abs(trans) + SIGMA_FLOOR
-    st = srr * abs(trans) + str_ * (abs(rot1) + abs(rot2)) + SIGMA_FLOOR
-    s2 = stt * abs(rot2) + srt * abs(trans) + SIGMA_FLOOR
+def sigmas(rot1, trans, rot2, srr, srt, str_, stt, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
+    s1 = stt * abs(rot1) + srt * abs(trans) + fth
+    st = srr * abs(trans) + str_ * (abs(rot1) + abs(rot2)) + fxy
+    s2 = stt * abs(rot2) + srt * abs(trans) + fth
     return s1, st, s2
 
 
@@ -83,27 +85,28 @@ def local_delta(ax, ay, at, bx, by, bt):
 
 
 @njit(cache=True, inline="always")
-def local_sigmas(dx, dy, dth, srr, srt, str_, stt):
+def local_sigmas(dx, dy, dth, srr, srt, str_, stt, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
     """Standard deviations of the robot-frame increment (forward, left, turn)."""
     sxy = LATERAL * srr
-    sx = srr * abs(dx) + str_ * abs(dth) + sxy * abs(dy) + SIGMA_FLOOR
-    sy = srr * abs(dy) + str_ * abs(dth) + sxy * abs(dx) + SIGMA_FLOOR
-    sth = stt * abs(dth) + srt * math.sqrt(dx * dx + dy * dy) + SIGMA_FLOOR
+    sx = srr * abs(dx) + str_ * abs(dth) + sxy * abs(dy) + fxy
+    sy = srr * abs(dy) + str_ * abs(dth) + sxy * abs(dx) + fxy
+    sth = stt * abs(dth) + srt * math.sqrt(dx * dx + dy * dy) + fth
     return sx, sy, sth
 
 
 @njit(cache=True, inline="always")
-def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model):
+def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR,
+                fth=SIGMA_FLOOR):
     """log p(q | p, odometry increment), up to a constant that depends only on the increment."""
     if model == LOCAL:
-        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt)
+        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt, fxy, fth)
         hx, hy, ht = local_delta(px, py, pt, qx, qy, qt)
         ex = (hx - i0) / sx
         ey = (hy - i1) / sy
         et = wrap(ht - i2) / sth
         return -0.5 * (ex * ex + ey * ey + et * et)
     rot1, trans, rot2 = i0, i1, i2
-    s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt)
+    s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt, fxy, fth)
     h1, ht, h2 = decompose(px, py, pt, qx, qy, qt)
     # compare as the same direction of travel
     if (ht < 0.0) != (trans < 0.0) and abs(ht) > 1e-9:
@@ -117,12 +120,12 @@ def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model):
 
 
 @njit(cache=True, parallel=True)
-def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model):
+def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
     """New poses (N, 3): each pose moved by the increment perturbed with ``noise`` (N, 3) standard normals."""
     n = poses.shape[0]
     out = np.empty_like(poses)
     if model == LOCAL:
-        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt)
+        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt, fxy, fth)
         for k in prange(n):
             dx = i0 + sx * noise[k, 0]
             dy = i1 + sy * noise[k, 1]
@@ -133,7 +136,7 @@ def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model):
             out[k, 2] = wrap(poses[k, 2] + i2 + sth * noise[k, 2])
         return out
     rot1, trans, rot2 = i0, i1, i2
-    s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt)
+    s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt, fxy, fth)
     for k in prange(n):
         x, y, t = apply(poses[k, 0], poses[k, 1], poses[k, 2], rot1 + s1 * noise[k, 0], trans + st * noise[k, 1],
                         rot2 + s2 * noise[k, 2])

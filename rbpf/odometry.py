@@ -15,7 +15,7 @@ import numpy as np
 
 from rbpf.poses import compose, relative
 
-SOURCES = ("wheel", "kiss-icp", "fused")
+SOURCES = ("wheel", "kiss-icp", "fused", "none")
 
 # motion-model noise when the motion input is kiss-icp alone (used when srr/srt/str/stt are all left at
 # GMapping's wheel-odometry defaults): scan-to-map registration drifts less than wheels where it converges, so
@@ -43,8 +43,9 @@ def scan_points(scan, max_range: float, max_urange: float) -> np.ndarray:
 
 
 def odometry_stream(reader, cfg):
-    """The scans of ``reader`` with ``odom`` from ``cfg.odometry``; the reader itself when that is "wheel"."""
-    if cfg.odometry == "wheel":
+    """The scans of ``reader`` with ``odom`` from ``cfg.odometry``; the reader itself when that is "wheel" or
+    "none" (the filter predicts each scan's motion itself: :class:`rbpf.pipeline.ConstantVelocity`)."""
+    if cfg.odometry in ("wheel", "none"):
         return reader
     return KissStream(reader, cfg)
 

@@ -84,6 +84,9 @@ class MapJob:
         from rbpf.progress import Progress
 
         traj = self._trajectory()
+        if traj is None and self.cfg.odometry == "none":
+            raise InputError(f"{self.log}: odometry = 'none' gives no poses to map with: `rbpf run --odometry none` "
+                             "estimates them, and `rbpf map --poses` its trajectory.txt maps them")
         model = sensor_model(self.cfg)
         grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
         reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
@@ -161,6 +164,40 @@ def interruptible():
                 signal.signal(s, h)
 
     return ctx()
+
+
+class ConstantVelocity:
+    """The motion input without odometry (``odometry = "none"``): each scan's odometry pose is the last one
+    moved at the best particle's recent velocity, its motion over its last ``cvSmooth`` updates per second,
+    for the time since the last scan (at most MAX_GAP s). Every scan is an update, so the filter's matching
+    on each particle's map corrects the prediction scan by scan, and the particles are the hypotheses of
+    where the scans slipped. The prediction depends only on the filter's state and the scans' times, so a
+    resumed run predicts as the interrupted one did."""
+
+    MAX_GAP = 1.0
+
+    def __init__(self, cfg: Config):
+        self.smooth = int(cfg.cvSmooth)
+        self.stamps = []          # every scan's time, in read order (the path nodes' scan indices index it)
+
+    def __call__(self, scan, pf, live: bool = True):
+        import dataclasses
+
+        from rbpf.motion import local_delta
+
+        self.stamps.append(float(scan.stamp))
+        if not live:
+            return scan
+        if pf.last_odom is None:
+            return dataclasses.replace(scan, odom=np.zeros(3))
+        odom = pf.last_odom
+        (k0, p0), (k1, p1) = pf.recent_path(self.smooth)
+        span = self.stamps[k1] - self.stamps[k0]
+        if k1 > k0 and span > 1e-6:
+            dt = min(max(self.stamps[-1] - self.stamps[k1], 0.0), self.MAX_GAP)
+            step = np.array(local_delta(*p0, *p1)) * (dt / span)
+            odom = compose(odom, step)
+        return dataclasses.replace(scan, odom=np.asarray(odom, dtype=np.float64))
 
 
 class OdometryJumps:
@@ -464,6 +501,7 @@ class RunJob:
                        "ancestors": [int(a) for a in data["ancestors"]]}
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
+        predict = ConstantVelocity(cfg) if cfg.odometry == "none" else None
         reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
                                           **self.cfg.source_options()), cfg)
         bar = Progress("run", self.progress)
@@ -478,8 +516,12 @@ class RunJob:
             t_read += time.perf_counter() - t
             if self.stop:
                 break
-            scan = jumps(scan, k)
-            due = gate(scan)
+            if predict is not None:
+                scan = predict(scan, pf, live=k >= start)
+                due = True
+            else:
+                scan = jumps(scan, k)
+                due = gate(scan)
             if k < start:                       # resuming: replay the deterministic checks, no filtering
                 stamps.append(scan.stamp_str)
                 odom.append(scan.odom)

@@ -1,3 +1,4 @@
+import math
 import os
 import sys
 
@@ -34,3 +35,20 @@ def sim_exact(tmp_path_factory):
     d = tmp_path_factory.mktemp("sim_exact")
     simulate(d, SimConfig(seed=4, loops=1, odom_noise=False))
     return d
+
+
+def without_odometry(src, dst):
+    """The log with its odometry removed: no ODOM lines, every FLASER robot pose at the origin."""
+    with open(src) as f, open(dst, "w") as g:
+        for line in f:
+            t = line.split()
+            if not t or t[0] == "ODOM":
+                continue
+            if t[0] == "FLASER":
+                n = int(t[1])
+                lx, ly, lt, rx, ry, rt = map(float, t[2 + n:8 + n])
+                c, s = math.cos(rt), math.sin(rt)
+                mount = (c * (lx - rx) + s * (ly - ry), -s * (lx - rx) + c * (ly - ry), lt - rt)
+                t[2 + n:8 + n] = [f"{v:.6f}" for v in mount] + ["0", "0", "0"]
+                line = " ".join(t) + "\n"
+            g.write(line)

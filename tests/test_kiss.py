@@ -10,30 +10,15 @@ from rbpf.config import Config
 from rbpf.evaluate import evaluate_files
 from rbpf.pipeline import effective_config
 
+from conftest import without_odometry
+
 pytest.importorskip("kiss_icp")
-
-
-def _without_odometry(src, dst):
-    """The log with its odometry removed: no ODOM lines, every FLASER robot pose at the origin."""
-    with open(src) as f, open(dst, "w") as g:
-        for line in f:
-            t = line.split()
-            if not t or t[0] == "ODOM":
-                continue
-            if t[0] == "FLASER":
-                n = int(t[1])
-                lx, ly, lt, rx, ry, rt = map(float, t[2 + n:8 + n])
-                c, s = math.cos(rt), math.sin(rt)
-                mount = (c * (lx - rx) + s * (ly - ry), -s * (lx - rx) + c * (ly - ry), lt - rt)
-                t[2 + n:8 + n] = [f"{v:.6f}" for v in mount] + ["0", "0", "0"]
-                line = " ".join(t) + "\n"
-            g.write(line)
 
 
 @pytest.fixture(scope="module")
 def no_odom(sim_drift, tmp_path_factory):
     d = tmp_path_factory.mktemp("noodom")
-    _without_odometry(sim_drift / "sim.clf", d / "noodom.clf")
+    without_odometry(sim_drift / "sim.clf", d / "noodom.clf")
     assert main(["map", str(sim_drift / "sim.clf"), "--out", str(d / "wheel")]) == 0
     wheel = evaluate_files(d / "wheel" / "trajectory.txt", sim_drift / "relations.txt")
     return d, wheel

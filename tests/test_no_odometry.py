@@ -1,0 +1,91 @@
+"""``--odometry none``: the filter on a log without odometry, each scan's motion predicted at constant velocity."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from rbpf.cli import main
+from rbpf.config import Config
+from rbpf.evaluate import evaluate_files
+from rbpf.pipeline import ConstantVelocity, RunJob
+
+from conftest import without_odometry
+
+
+@pytest.fixture(scope="module")
+def bare(sim_drift, tmp_path_factory):
+    """The drifting simulated log with its odometry removed, and the drifting odometry's own error."""
+    d = tmp_path_factory.mktemp("bare")
+    without_odometry(sim_drift / "sim.clf", d / "bare.clf")
+    assert main(["map", str(sim_drift / "sim.clf"), "--out", str(d / "wheel")]) == 0
+    return d, evaluate_files(d / "wheel" / "trajectory.txt", sim_drift / "relations.txt")
+
+
+def test_filter_without_odometry_maps_the_loop(sim_drift, bare):
+    d, wheel = bare
+    assert main(["run", str(d / "bare.clf"), "--out", str(d / "run"), "--odometry", "none", "--particles", "10"]) == 0
+    est = evaluate_files(d / "run" / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["matched"] == wheel["matched"] > 0
+    assert est["trans_mean"] < 0.05 and est["trans_mean"] < wheel["trans_mean"] / 10
+    assert est["rot_mean"] < wheel["rot_mean"] / 5
+    # and what the log's (all-zero) odometry would give the filter: nothing, it never moves
+    assert main(["run", str(d / "bare.clf"), "--out", str(d / "zero"), "--particles", "10"]) == 0
+    stuck = evaluate_files(d / "zero" / "trajectory.txt", sim_drift / "relations.txt")
+    assert stuck["trans_mean"] > 10 * est["trans_mean"]
+
+
+def test_resume_without_odometry_equals_the_uninterrupted_run(bare, tmp_path):
+    from test_filter import _StopAt
+
+    d, _ = bare
+    cfg = Config(particles=5, odometry="none", seed=1)
+    full, part = tmp_path / "full", tmp_path / "part"
+    RunJob(str(d / "bare.clf"), full, cfg, progress=False).run()
+    RunJob(str(d / "bare.clf"), part, cfg, progress=False, stop=_StopAt(120), checkpoint_every=10).run()
+    assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
+    assert main(["run", "--resume", str(part)]) == 0
+    assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
+
+
+class _Filter:
+    """What the prediction reads of the filter: its last odometry pose and the best particle's recent path."""
+
+    def __init__(self, last_odom, old, new):
+        self.last_odom = None if last_odom is None else np.array(last_odom, dtype=float)
+        self._path = old, new
+
+    def recent_path(self, m):
+        return self._path
+
+
+@dataclasses.dataclass
+class _Scan:
+    stamp: float
+    odom: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 9.0))    # the log's: ignored
+
+
+def test_prediction_moves_at_the_recent_velocity():
+    cv = ConstantVelocity(Config(odometry="none", cvSmooth=2))
+    for t in (0.0, 0.2, 0.4, 0.6):                      # scans 0..3 (replayed, as on resuming)
+        assert cv(_Scan(t), None, live=False).odom[0] == 9.0
+    # the best particle went from scan 1 to scan 3 (0.4 s) 0.2 m forward, turning 0.1 rad, facing +y
+    pf = _Filter([5.0, 1.0, 0.0], (1, np.array([0.0, 0.0, math.pi / 2])), (3, np.array([0.0, 0.2, math.pi / 2 + 0.1])))
+    got = cv(_Scan(0.8), pf).odom          # 0.2 s after scan 3: half that motion, from the last odometry pose
+    np.testing.assert_allclose(got, [5.1, 1.0, 0.05], atol=1e-12)
+    # a gap is predicted over at most MAX_GAP seconds
+    cv(_Scan(10.0), None, live=False)
+    far = cv(_Scan(30.0), pf).odom
+    assert far[0] == pytest.approx(5.0 + 0.2 * ConstantVelocity.MAX_GAP / 0.4)
+    # the first scan is the origin
+    first = ConstantVelocity(Config(odometry="none"))(_Scan(1.0), _Filter(None, None, None)).odom
+    assert first.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_no_odometry_has_no_poses_to_map_or_match_alone(bare, capsys):
+    d, _ = bare
+    for cmd in ("map", "odometry"):
+        assert main([cmd, str(d / "bare.clf"), "--out", str(d / cmd), "--odometry", "none"]) == 2
+        err = capsys.readouterr().err
+        assert "odometry = 'none' gives no poses" in err and "Traceback" not in err
