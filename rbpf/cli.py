@@ -89,6 +89,8 @@ def cmd_run(args) -> int:
               f"the jump was cut out and the filter re-localised", file=sys.stderr)
     if m.get("depletion_warning"):
         print(f"warning: {m['depletion_warning']}", file=sys.stderr)
+    if m.get("odometry_warning"):
+        print(f"warning: {m['odometry_warning']}", file=sys.stderr)
     if m.get("interrupted"):
         print(f"run: interrupted by {m['interrupted']} after {m['scans']} scans; trajectory, map and metrics "
               f"so far written to {args.out}", file=sys.stderr)

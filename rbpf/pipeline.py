@@ -623,7 +623,13 @@ class RunJob:
             depletion = (f"particle depletion: all particles descended from one ancestor {DEPLETION_DEPTH} updates "
                          f"back for {run} consecutive updates (from update {start}); more particles or a higher "
                          f"ogain keep more hypotheses")
+        still = None
+        od = st["odom"]
+        if cfg.odometry in ("wheel", "fused") and len(od) > 1 and not np.any(np.abs(od - od[0]) > 1e-9):
+            still = (f"the log's odometry never moves ({len(od)} scans at one pose), so the filter updated "
+                     f"{pf.updates} time(s); for a log without odometry use --odometry none")
         return {
+            "odometry_warning": still,
             "ancestors": {"depth": DEPLETION_DEPTH, "mean": float(np.mean(anc)) if anc else 0.0,
                           "min": int(min(anc)) if anc else 0, "updates_with_one": int(sum(a == 1 for a in anc)),
                           "longest_run_of_one": run},

@@ -23,9 +23,10 @@ def bare(sim_drift, tmp_path_factory):
     return d, evaluate_files(d / "wheel" / "trajectory.txt", sim_drift / "relations.txt")
 
 
-def test_filter_without_odometry_maps_the_loop(sim_drift, bare):
+def test_filter_without_odometry_maps_the_loop(sim_drift, bare, capsys):
     d, wheel = bare
     assert main(["run", str(d / "bare.clf"), "--out", str(d / "run"), "--odometry", "none", "--particles", "10"]) == 0
+    assert "never moves" not in capsys.readouterr().err
     est = evaluate_files(d / "run" / "trajectory.txt", sim_drift / "relations.txt")
     assert est["matched"] == wheel["matched"] > 0
     assert est["trans_mean"] < 0.05 and est["trans_mean"] < wheel["trans_mean"] / 10
@@ -34,6 +35,7 @@ def test_filter_without_odometry_maps_the_loop(sim_drift, bare):
     assert main(["run", str(d / "bare.clf"), "--out", str(d / "zero"), "--particles", "10"]) == 0
     stuck = evaluate_files(d / "zero" / "trajectory.txt", sim_drift / "relations.txt")
     assert stuck["trans_mean"] > 10 * est["trans_mean"]
+    assert "use --odometry none" in capsys.readouterr().err
 
 
 def test_resume_without_odometry_equals_the_uninterrupted_run(bare, tmp_path):
