@@ -79,11 +79,12 @@ class Config:
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
     # motion input
     odometry: str = "wheel"             # "wheel" (the log's), "kiss-icp" (scan-to-map), "fused" (kiss-icp seeded by
-                                        # wheel), "none" (no odometry: every scan an update, its motion predicted at
-                                        # the best particle's recent velocity)
+                                        # wheel), "none" (no odometry: every scan an update, each particle moving at
+                                        # its own recent velocity)
     cvSigmaXY: float = 0.02             # odometry "none": error of the constant-velocity prediction per update (m)
     cvSigmaTheta: float = 0.02          # ... and (rad), added to the srr/srt/str/stt terms of the prediction
     cvSmooth: int = 5                   # odometry "none": the velocity is the mean over this many updates
+    cvSmoothTurn: int = 5               # ... and the turn rate over this many
     kissVoxel: float | None = None      # kiss-icp voxel (m); from the laser's range when not set
     kissThreads: int = 1                # kiss-icp registration threads (1: leave the cores to numba)
     # ROS bags (ignored for CARMEN logs)
@@ -116,6 +117,7 @@ class Config:
             ("cvSigmaXY", self.cvSigmaXY > 0, "must be > 0 metres"),
             ("cvSigmaTheta", self.cvSigmaTheta > 0, "must be > 0 radians"),
             ("cvSmooth", self.cvSmooth >= 1, "must be at least 1 update"),
+            ("cvSmoothTurn", self.cvSmoothTurn >= 1, "must be at least 1 update"),
             ("kissThreads", self.kissThreads >= 0, "must be >= 0 (0: all cores)"),
             ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
             ("lasamplestep", self.lasamplestep > 0, "must be > 0"),

@@ -66,10 +66,10 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
 
 
 @njit(cache=True, parallel=True)
-def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, i0,
-             i1, i2, srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma):
-    """The improved proposal for every particle; (i0, i1, i2) is the odometry increment in the form of motion
-    model ``mm`` (:mod:`rbpf.motion`)."""
+def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, inc,
+             srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma):
+    """The improved proposal for every particle; ``inc`` (N, 3) is each particle's odometry increment in the
+    form of motion model ``mm`` (:mod:`rbpf.motion`)."""
     n = prev.shape[0]
     nk = offsets.shape[0]
     new = np.empty_like(prev)
@@ -77,6 +77,7 @@ def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, m
     ok = np.zeros(n, dtype=np.bool_)
     for k in prange(n):
         table = tables[k]
+        i0, i1, i2 = inc[k, 0], inc[k, 1], inc[k, 2]
         good = score[k] > min_score
         if good and gate > 0.0:
             # optional: a mode the motion model rules out (beyond ``gate`` sigmas of the odometry prediction)
@@ -183,20 +184,20 @@ class ParticleFilter:
     def best(self) -> int:
         return int(np.argmax(self.acc))
 
-    def recent_path(self, m: int):
-        """((scan index, pose) m updates back, (scan index, pose) now) on the best particle's path; the root
-        where the path is shorter."""
+    def recent_paths(self, m: int):
+        """(scan indices, poses) of every particle's path m updates back (the root where a path is shorter),
+        and (scan indices, poses) now: four arrays, (N,), (N, 3), (N,), (N, 3)."""
         tree = self.tree
-        node = int(self.nodes[self.best()])
-        q = node
+        node = self.nodes
+        q = node.copy()
         for _ in range(m):
-            up = int(tree.parent[q])
-            if up < 0:
-                break
-            q = up
-        return (int(tree.scan[q]), tree.pose[q].copy()), (int(tree.scan[node]), tree.pose[node].copy())
+            up = tree.parent[q]
+            q = np.where(up >= 0, up, q)
+        return tree.scan[q], tree.pose[q], tree.scan[node], tree.pose[node]
 
-    def update(self, scan, scan_index: int) -> dict:
+    def update(self, scan, scan_index: int, increments=None) -> dict:
+        """One update with ``scan``; the particles move by the odometry increment since the last update, or by
+        ``increments`` (N, 3), one of each particle's own in the form of the motion model (odometry "none")."""
         cfg, tm = self.cfg, self.times
         mount = np.ascontiguousarray(scan.laser_pose, dtype=np.float64)
         if self.last_odom is None:
@@ -205,10 +206,14 @@ class ParticleFilter:
         else:
             t0 = time.perf_counter()
             mm = motion.MODELS[cfg.motionModel]
-            inc = motion.increment(self.last_odom, scan.odom, mm)
+            if increments is None:
+                inc = np.empty((self.n, 3))
+                inc[:] = motion.increment(self.last_odom, scan.odom, mm)
+            else:
+                inc = np.ascontiguousarray(increments, dtype=np.float64)
             noise = self.rng.standard_normal((self.n, 3))
             gauss = self.rng.standard_normal((self.n, 3))
-            moved = motion.sample(self.poses, *inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors)
+            moved = motion.sample_each(self.poses, inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors)
             t1 = time.perf_counter()
             tm["motion"] += t1 - t0
             bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
@@ -220,7 +225,7 @@ class ParticleFilter:
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,
-                                      moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, *inc,
+                                      moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, inc,
                                       cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors, mount, bx, by, fx, fy,
                                       cfg.kernelSize, cfg.sigma, cfg.lsigma)
             t3 = time.perf_counter()

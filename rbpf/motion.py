@@ -146,6 +146,31 @@ def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR
     return out
 
 
+@njit(cache=True, parallel=True)
+def sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth):
+    """:func:`sample` with an increment of each pose's own (``inc`` (N, 3), in the form of ``model``)."""
+    n = poses.shape[0]
+    out = np.empty_like(poses)
+    for k in prange(n):
+        if model == LOCAL:
+            sx, sy, sth = local_sigmas(inc[k, 0], inc[k, 1], inc[k, 2], srr, srt, str_, stt, fxy, fth)
+            dx = inc[k, 0] + sx * noise[k, 0]
+            dy = inc[k, 1] + sy * noise[k, 1]
+            c = math.cos(poses[k, 2])
+            s = math.sin(poses[k, 2])
+            out[k, 0] = poses[k, 0] + c * dx - s * dy
+            out[k, 1] = poses[k, 1] + s * dx + c * dy
+            out[k, 2] = wrap(poses[k, 2] + inc[k, 2] + sth * noise[k, 2])
+        else:
+            s1, st, s2 = sigmas(inc[k, 0], inc[k, 1], inc[k, 2], srr, srt, str_, stt, fxy, fth)
+            x, y, t = apply(poses[k, 0], poses[k, 1], poses[k, 2], inc[k, 0] + s1 * noise[k, 0],
+                            inc[k, 1] + st * noise[k, 1], inc[k, 2] + s2 * noise[k, 2])
+            out[k, 0] = x
+            out[k, 1] = y
+            out[k, 2] = t
+    return out
+
+
 def increment(a, b, model=0):
     """Odometry increment from pose a to pose b (numpy arrays): (rot1, trans, rot2) for the PR model,
     (forward, left, turn) in a's frame for the local one."""

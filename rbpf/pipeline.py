@@ -167,37 +167,72 @@ def interruptible():
 
 
 class ConstantVelocity:
-    """The motion input without odometry (``odometry = "none"``): each scan's odometry pose is the last one
-    moved at the best particle's recent velocity, its motion over its last ``cvSmooth`` updates per second,
-    for the time since the last scan (at most MAX_GAP s). Every scan is an update, so the filter's matching
-    on each particle's map corrects the prediction scan by scan, and the particles are the hypotheses of
-    where the scans slipped. The prediction depends only on the filter's state and the scans' times, so a
-    resumed run predicts as the interrupted one did."""
+    """The motion input without odometry (``odometry = "none"``): each particle moves at its own recent
+    velocity, its motion over its last ``cvSmooth`` updates (the turn over its last ``cvSmoothTurn``) per
+    second, for the time since the last scan (at most MAX_GAP s). Every scan is an update, so each particle's
+    matching on its own map corrects its prediction scan by scan, and the particles are the hypotheses of where
+    the scans slipped (along a corridor, where the matching cannot tell). The scan's odometry pose is the last
+    one moved by the best particle's prediction (the run's ``odom`` bookkeeping). The prediction depends only
+    on the filter's state and the scans' times, so a resumed run predicts as the interrupted one did."""
 
     MAX_GAP = 1.0
 
     def __init__(self, cfg: Config):
         self.smooth = int(cfg.cvSmooth)
-        self.stamps = []          # every scan's time, in read order (the path nodes' scan indices index it)
+        self.smooth_turn = int(cfg.cvSmoothTurn)
+        self.pr = cfg.motionModel == "pr"
+        self.stamps = np.empty(1024)   # every scan's time, in read order (the path nodes' scan indices index it)
+        self.count = 0
+
+    def _add(self, stamp: float) -> None:
+        if self.count == self.stamps.shape[0]:
+            self.stamps = np.concatenate([self.stamps, np.empty_like(self.stamps)])
+        self.stamps[self.count] = stamp
+        self.count += 1
+
+    def steps(self, pf) -> np.ndarray:
+        """(N, 3) each particle's predicted (forward, left, turn) since its last update."""
+        now = self.stamps[self.count - 1]
+        step = np.zeros((pf.n, 3))
+        for m, axes in ((self.smooth, slice(0, 2)), (self.smooth_turn, slice(2, 3))):
+            s0, p0, s1, p1 = pf.recent_paths(m)
+            span = self.stamps[s1] - self.stamps[s0]
+            dt = np.clip(now - self.stamps[s1], 0.0, self.MAX_GAP)
+            scale = np.where((s1 > s0) & (span > 1e-6), dt / np.maximum(span, 1e-6), 0.0)
+            c, s = np.cos(p0[:, 2]), np.sin(p0[:, 2])
+            dx, dy = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
+            d = np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angles(p1[:, 2] - p0[:, 2])], axis=1)
+            step[:, axes] = (d * scale[:, None])[:, axes]
+        return step
 
     def __call__(self, scan, pf, live: bool = True):
+        """(the scan with its predicted odometry pose, each particle's increment in the motion model's form or
+        None)."""
         import dataclasses
 
-        from rbpf.motion import local_delta
-
-        self.stamps.append(float(scan.stamp))
+        self._add(float(scan.stamp))
         if not live:
-            return scan
+            return scan, None
         if pf.last_odom is None:
-            return dataclasses.replace(scan, odom=np.zeros(3))
-        odom = pf.last_odom
-        (k0, p0), (k1, p1) = pf.recent_path(self.smooth)
-        span = self.stamps[k1] - self.stamps[k0]
-        if k1 > k0 and span > 1e-6:
-            dt = min(max(self.stamps[-1] - self.stamps[k1], 0.0), self.MAX_GAP)
-            step = np.array(local_delta(*p0, *p1)) * (dt / span)
-            odom = compose(odom, step)
-        return dataclasses.replace(scan, odom=np.asarray(odom, dtype=np.float64))
+            return dataclasses.replace(scan, odom=np.zeros(3)), None
+        step = self.steps(pf)
+        odom = compose(pf.last_odom, step[pf.best()])
+        return dataclasses.replace(scan, odom=odom), (pr_increments(step) if self.pr else step)
+
+
+def wrap_angles(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def pr_increments(step):
+    """(N, 3) robot-frame steps (forward, left, turn) as the PR model's (rot1, trans, rot2), driving backwards
+    as a negative translation (:func:`rbpf.motion.decompose`)."""
+    trans = np.hypot(step[:, 0], step[:, 1])
+    rot1 = np.where(trans < 1e-9, 0.0, np.arctan2(step[:, 1], step[:, 0]))
+    back = np.abs(rot1) > 0.5 * np.pi
+    rot1 = np.where(back, wrap_angles(rot1 - np.pi), rot1)
+    trans = np.where(back, -trans, trans)
+    return np.stack([rot1, trans, wrap_angles(step[:, 2] - rot1)], axis=1)
 
 
 class OdometryJumps:
@@ -516,8 +551,9 @@ class RunJob:
             t_read += time.perf_counter() - t
             if self.stop:
                 break
+            increments = None
             if predict is not None:
-                scan = predict(scan, pf, live=k >= start)
+                scan, increments = predict(scan, pf, live=k >= start)
                 due = True
             else:
                 scan = jumps(scan, k)
@@ -529,7 +565,7 @@ class RunJob:
                 continue
             last_k = k
             if due:
-                info = pf.update(scan, k)
+                info = pf.update(scan, k, increments)
                 ancestors.append(pf.tree.distinct_ancestors(pf.nodes, DEPLETION_DEPTH))
                 neffs.append(info["neff"])
                 scores.append(float(np.mean(info["score"])))

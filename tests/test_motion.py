@@ -97,3 +97,23 @@ def test_turning_in_place_does_not_rule_out_a_small_sideways_error():
     lp_loc = motion.log_density(0, 0, 0, *q, *loc, srr, srt, str_, stt, motion.LOCAL)
     assert lp_pr < -0.5 * 30 ** 2
     assert lp_loc > -0.5
+
+
+@pytest.mark.parametrize("model", [motion.PR, motion.LOCAL])
+def test_sample_each_is_sample_with_every_pose_its_own_increment(model):
+    rng = np.random.default_rng(5)
+    n = 50
+    poses = rng.normal(0, 1, (n, 3))
+    noise = rng.standard_normal((n, 3))
+    inc = np.stack([rng.normal(0, 0.3, n), rng.normal(0.3, 0.3, n), rng.normal(0, 0.3, n)], axis=1)
+    got = motion.sample_each(poses, inc, noise, 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
+    for k in range(n):
+        one = motion.sample(poses[k:k + 1], *inc[k], noise[k:k + 1], 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
+        assert got[k].tolist() == one[0].tolist()
+    # the floors widen the spread of a standing robot's samples to them
+    z = rng.standard_normal((20000, 3))
+    still = motion.sample_each(np.zeros((20000, 3)), np.zeros((20000, 3)), z, 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
+    if model == motion.LOCAL:
+        np.testing.assert_allclose(still.std(axis=0), [0.03, 0.03, 0.02], rtol=0.03)
+    else:       # (rot1, trans, rot2): the translation along the first turn, the two turns add up
+        np.testing.assert_allclose(still.std(axis=0)[[0, 2]], [0.03, 0.02 * math.sqrt(2)], rtol=0.03)

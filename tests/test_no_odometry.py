@@ -52,14 +52,19 @@ def test_resume_without_odometry_equals_the_uninterrupted_run(bare, tmp_path):
 
 
 class _Filter:
-    """What the prediction reads of the filter: its last odometry pose and the best particle's recent path."""
+    """What the prediction reads of the filter: its last odometry pose, the best particle and the recent paths."""
 
-    def __init__(self, last_odom, old, new):
+    def __init__(self, last_odom, old, new, best=0):
         self.last_odom = None if last_odom is None else np.array(last_odom, dtype=float)
-        self._path = old, new
+        self.n = 0 if old is None else len(old[0])
+        self._old, self._new, self._best = old, new, best
 
-    def recent_path(self, m):
-        return self._path
+    def best(self):
+        return self._best
+
+    def recent_paths(self, m):
+        return (np.array(self._old[0]), np.array(self._old[1], dtype=float), np.array(self._new[0]),
+                np.array(self._new[1], dtype=float))
 
 
 @dataclasses.dataclass
@@ -68,21 +73,35 @@ class _Scan:
     odom: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 9.0))    # the log's: ignored
 
 
-def test_prediction_moves_at_the_recent_velocity():
+def test_each_particle_moves_at_its_own_recent_velocity():
     cv = ConstantVelocity(Config(odometry="none", cvSmooth=2))
     for t in (0.0, 0.2, 0.4, 0.6):                      # scans 0..3 (replayed, as on resuming)
-        assert cv(_Scan(t), None, live=False).odom[0] == 9.0
-    # the best particle went from scan 1 to scan 3 (0.4 s) 0.2 m forward, turning 0.1 rad, facing +y
-    pf = _Filter([5.0, 1.0, 0.0], (1, np.array([0.0, 0.0, math.pi / 2])), (3, np.array([0.0, 0.2, math.pi / 2 + 0.1])))
-    got = cv(_Scan(0.8), pf).odom          # 0.2 s after scan 3: half that motion, from the last odometry pose
-    np.testing.assert_allclose(got, [5.1, 1.0, 0.05], atol=1e-12)
+        scan, inc = cv(_Scan(t), None, live=False)
+        assert scan.odom[0] == 9.0 and inc is None
+    # particle 0 went from scan 1 to scan 3 (0.4 s) 0.2 m forward turning 0.1 rad, facing +y; particle 1 has a
+    # path of one update (scan 2 to 3, 0.2 s): 0.05 m forward and 0.1 m to its left, facing -x
+    old = ([1, 2], [[0.0, 0.0, math.pi / 2], [3.0, 3.0, math.pi]])
+    new = ([3, 3], [[0.0, 0.2, math.pi / 2 + 0.1], [2.95, 2.9, math.pi]])
+    pf = _Filter([5.0, 1.0, 0.0], old, new, best=1)
+    scan, inc = cv(_Scan(0.8), pf)          # 0.2 s after scan 3
+    np.testing.assert_allclose(inc, [[0.1, 0.0, 0.05], [0.05, 0.1, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(scan.odom, [5.05, 1.1, 0.0], atol=1e-12)    # the best particle's step
     # a gap is predicted over at most MAX_GAP seconds
     cv(_Scan(10.0), None, live=False)
-    far = cv(_Scan(30.0), pf).odom
-    assert far[0] == pytest.approx(5.0 + 0.2 * ConstantVelocity.MAX_GAP / 0.4)
+    _, far = cv(_Scan(30.0), pf)
+    assert far[0, 0] == pytest.approx(0.2 * ConstantVelocity.MAX_GAP / 0.4)
+    # the PR motion model gets (rot1, trans, rot2), as motion.decompose makes them
+    pr = ConstantVelocity(Config(odometry="none", cvSmooth=2, motionModel="pr"))
+    for t in (0.0, 0.2, 0.4, 0.6):
+        pr(_Scan(t), None, live=False)
+    _, inc_pr = pr(_Scan(0.8), pf)
+    from rbpf import motion
+
+    for got, (dx, dy, dth) in zip(inc_pr, inc):
+        np.testing.assert_allclose(got, motion.decompose(0.0, 0.0, 0.0, dx, dy, dth), atol=1e-12)
     # the first scan is the origin
-    first = ConstantVelocity(Config(odometry="none"))(_Scan(1.0), _Filter(None, None, None)).odom
-    assert first.tolist() == [0.0, 0.0, 0.0]
+    first, none = ConstantVelocity(Config(odometry="none"))(_Scan(1.0), _Filter(None, None, None))
+    assert first.odom.tolist() == [0.0, 0.0, 0.0] and none is None
 
 
 def test_no_odometry_has_no_poses_to_map_or_match_alone(bare, capsys):
