@@ -120,35 +120,9 @@ def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model, 
 
 
 @njit(cache=True, parallel=True)
-def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
-    """New poses (N, 3): each pose moved by the increment perturbed with ``noise`` (N, 3) standard normals."""
-    n = poses.shape[0]
-    out = np.empty_like(poses)
-    if model == LOCAL:
-        sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt, fxy, fth)
-        for k in prange(n):
-            dx = i0 + sx * noise[k, 0]
-            dy = i1 + sy * noise[k, 1]
-            c = math.cos(poses[k, 2])
-            s = math.sin(poses[k, 2])
-            out[k, 0] = poses[k, 0] + c * dx - s * dy
-            out[k, 1] = poses[k, 1] + s * dx + c * dy
-            out[k, 2] = wrap(poses[k, 2] + i2 + sth * noise[k, 2])
-        return out
-    rot1, trans, rot2 = i0, i1, i2
-    s1, st, s2 = sigmas(rot1, trans, rot2, srr, srt, str_, stt, fxy, fth)
-    for k in prange(n):
-        x, y, t = apply(poses[k, 0], poses[k, 1], poses[k, 2], rot1 + s1 * noise[k, 0], trans + st * noise[k, 1],
-                        rot2 + s2 * noise[k, 2])
-        out[k, 0] = x
-        out[k, 1] = y
-        out[k, 2] = t
-    return out
-
-
-@njit(cache=True, parallel=True)
 def sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth):
-    """:func:`sample` with an increment of each pose's own (``inc`` (N, 3), in the form of ``model``)."""
+    """New poses (N, 3): each pose moved by its own increment (``inc`` (N, 3), in the form of ``model``)
+    perturbed with ``noise`` (N, 3) standard normals."""
     n = poses.shape[0]
     out = np.empty_like(poses)
     for k in prange(n):
@@ -169,6 +143,14 @@ def sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth):
             out[k, 1] = y
             out[k, 2] = t
     return out
+
+
+def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
+    """New poses (N, 3): each pose moved by the one increment (i0, i1, i2) perturbed with ``noise`` (N, 3)
+    standard normals."""
+    inc = np.empty((poses.shape[0], 3))
+    inc[:] = (i0, i1, i2)
+    return sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth)
 
 
 def increment(a, b, model=0):

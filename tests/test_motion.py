@@ -100,16 +100,24 @@ def test_turning_in_place_does_not_rule_out_a_small_sideways_error():
 
 
 @pytest.mark.parametrize("model", [motion.PR, motion.LOCAL])
-def test_sample_each_is_sample_with_every_pose_its_own_increment(model):
+def test_sample_each_moves_every_pose_by_its_own_increment(model):
     rng = np.random.default_rng(5)
     n = 50
     poses = rng.normal(0, 1, (n, 3))
     noise = rng.standard_normal((n, 3))
     inc = np.stack([rng.normal(0, 0.3, n), rng.normal(0.3, 0.3, n), rng.normal(0, 0.3, n)], axis=1)
     got = motion.sample_each(poses, inc, noise, 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
-    for k in range(n):
-        one = motion.sample(poses[k:k + 1], *inc[k], noise[k:k + 1], 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
-        assert got[k].tolist() == one[0].tolist()
+    for k in range(n):     # the model's formulas written out, pose by pose
+        (x, y, t), (a, b, c), (u, v, w) = poses[k], inc[k], noise[k]
+        if model == motion.LOCAL:
+            sx, sy, st = motion.local_sigmas(a, b, c, 0.1, 0.2, 0.1, 0.2, 0.03, 0.02)
+            dx, dy = a + sx * u, b + sy * v
+            want = (x + math.cos(t) * dx - math.sin(t) * dy, y + math.sin(t) * dx + math.cos(t) * dy,
+                    motion.wrap(t + c + st * w))
+        else:
+            s1, st, s2 = motion.sigmas(a, b, c, 0.1, 0.2, 0.1, 0.2, 0.03, 0.02)
+            want = motion.apply(x, y, t, a + s1 * u, b + st * v, c + s2 * w)
+        np.testing.assert_allclose(got[k], want, rtol=0, atol=1e-12)
     # the floors widen the spread of a standing robot's samples to them
     z = rng.standard_normal((20000, 3))
     still = motion.sample_each(np.zeros((20000, 3)), np.zeros((20000, 3)), z, 0.1, 0.2, 0.1, 0.2, model, 0.03, 0.02)
