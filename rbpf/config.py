@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, fields
 
 from rbpf.errors import ConfigError
+from rbpf.odometry import SOURCES
 
 try:  # Python 3.11+
     import tomllib as _toml
@@ -112,8 +113,7 @@ class Config:
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
-            ("odometry", self.odometry in ("wheel", "kiss-icp", "fused", "none"),
-             "must be 'wheel', 'kiss-icp', 'fused' or 'none'"),
+            ("odometry", self.odometry in SOURCES, "must be " + ", ".join(f"'{x}'" for x in SOURCES)),
             ("cvSigmaXY", self.cvSigmaXY > 0, "must be > 0 metres"),
             ("cvSigmaTheta", self.cvSigmaTheta > 0, "must be > 0 radians"),
             ("cvSmooth", self.cvSmooth >= 1, "must be at least 1 update"),

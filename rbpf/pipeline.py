@@ -11,7 +11,7 @@ from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.logs import open_log, range_limits
 from rbpf.odometry import odometry_stream
-from rbpf.poses import compose, inverse
+from rbpf.poses import compose, inverse, relative_many, wrap
 
 
 def sample_log_path() -> str:
@@ -199,10 +199,7 @@ class ConstantVelocity:
             span = self.stamps[s1] - self.stamps[s0]
             dt = np.clip(now - self.stamps[s1], 0.0, self.MAX_GAP)
             scale = np.where((s1 > s0) & (span > 1e-6), dt / np.maximum(span, 1e-6), 0.0)
-            c, s = np.cos(p0[:, 2]), np.sin(p0[:, 2])
-            dx, dy = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
-            d = np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angles(p1[:, 2] - p0[:, 2])], axis=1)
-            step[:, axes] = (d * scale[:, None])[:, axes]
+            step[:, axes] = (relative_many(p0, p1) * scale[:, None])[:, axes]
         return step
 
     def __call__(self, scan, pf, live: bool = True):
@@ -220,19 +217,15 @@ class ConstantVelocity:
         return dataclasses.replace(scan, odom=odom), (pr_increments(step) if self.pr else step)
 
 
-def wrap_angles(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def pr_increments(step):
     """(N, 3) robot-frame steps (forward, left, turn) as the PR model's (rot1, trans, rot2), driving backwards
     as a negative translation (:func:`rbpf.motion.decompose`)."""
     trans = np.hypot(step[:, 0], step[:, 1])
     rot1 = np.where(trans < 1e-9, 0.0, np.arctan2(step[:, 1], step[:, 0]))
     back = np.abs(rot1) > 0.5 * np.pi
-    rot1 = np.where(back, wrap_angles(rot1 - np.pi), rot1)
+    rot1 = np.where(back, wrap(rot1 - np.pi), rot1)
     trans = np.where(back, -trans, trans)
-    return np.stack([rot1, trans, wrap_angles(step[:, 2] - rot1)], axis=1)
+    return np.stack([rot1, trans, wrap(step[:, 2] - rot1)], axis=1)
 
 
 class OdometryJumps:
@@ -293,7 +286,6 @@ class Gate:
         self.t_last = None
 
     def __call__(self, scan) -> bool:
-        from rbpf.poses import wrap
 
         if self.prev is None:
             self.prev = scan.odom
@@ -313,7 +305,6 @@ class Gate:
 
 def compose_trajectory(update_scans, update_poses, odom):
     """A pose for every scan: the pose at the last update composed with the odometry increment since."""
-    from rbpf.poses import wrap
 
     n = odom.shape[0]
     out = np.empty((n, 3))

@@ -17,6 +17,13 @@ def relative(a, b) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2])])
 
 
+def relative_many(a, b) -> np.ndarray:
+    """:func:`relative` row by row: (N, 3) poses b in the frames of (N, 3) poses a."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap(b[:, 2] - a[:, 2])], axis=1)
+
+
 def compose(a, d) -> np.ndarray:
     """a (+) d: the pose d, given in the frame of a, in the frame a is given in."""
     c, s = math.cos(a[2]), math.sin(a[2])
