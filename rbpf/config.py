@@ -39,6 +39,12 @@ class Config:
     coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
                                         # (3: matching 25 % faster, Intel the same over 3 seeds, but fr079
                                         # seed 0 misaligned a stretch, 0.395 m: off by default)
+    fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
+                                        # a reweighted least-squares fit to the mode (0: GMapping's climb);
+    fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
+                                        # (Intel 30 particles: 10 / 2 matching 2.1x faster, 0.0259 m; 10 / 3
+                                        # 1.5x, 0.0235 / 0.0246 / 0.0232 m over seeds 0-2 against the climb's
+                                        # 0.0222 / 0.0236 / 0.0236; fr079 0.0382 m against 0.0361: off by default)
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
@@ -105,6 +111,8 @@ class Config:
             ("ogain", self.ogain > 0, "must be > 0"),
             ("lskip", self.lskip >= 0, "must be >= 0"),
             ("coarseSkip", self.coarseSkip >= 0, "must be >= 0"),
+            ("fitIterations", self.fitIterations >= 0, "must be >= 0"),
+            ("fitFrom", self.fitFrom >= 0, "must be >= 0"),
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),

@@ -44,7 +44,7 @@ TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever t
 
 @njit(cache=True, parallel=True)
 def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, sigma, lsigma, lstep,
-           astep, iterations, coarse, occ, mean, org):
+           astep, iterations, coarse, fit, fit_from, occ, mean, org):
     """Each particle's hill climb on its own map; the particles in ``occ.shape[0]`` interleaved groups run in
     parallel, each group with its own patch slot."""
     n = moved.shape[0]
@@ -56,7 +56,8 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
         for k in range(c, n, slots):
             x, y, t, s, e = hill_climb(pool, st, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1],
                                        moved[k, 2], mount, bx, by, fx, fy, kernel, sigma, lsigma, NULL_LIKELIHOOD,
-                                       lstep, astep, iterations, coarse, occ[c], mean[c], org[c])
+                                       lstep, astep, iterations, coarse, occ[c], mean[c], org[c], fit,
+                                       fit_from)
             mode[k, 0] = x
             mode[k, 1] = y
             mode[k, 2] = motion.wrap(t)
@@ -221,7 +222,8 @@ class ParticleFilter:
             g = self.grids
             mode, score, _ = _match(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved,
                                     mount, bx, by, fx, fy, cfg.kernelSize, cfg.sigma, cfg.lsigma, cfg.lstep, cfg.astep,
-                                    cfg.iterations, cfg.coarseSkip + 1, *self._patches.get(bx.shape[0]))
+                                    cfg.iterations, cfg.coarseSkip + 1, cfg.fitIterations, cfg.fitFrom,
+                                    *self._patches.get(bx.shape[0]))
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
             new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,

@@ -403,7 +403,9 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
 
     The start is a pose the filter has matched already (to a few centimetres on Intel), so the climb starts
     at half the filter's steps with one halving fewer: the same finest step, a third fewer evaluations
-    (Intel: 0.0216 m against 0.0218 m for the filter's steps)."""
+    (Intel: 0.0216 m against 0.0218 m for the filter's steps). It is the whole climb whatever
+    ``fitIterations`` says: these climbs set the trajectory's last millimetres (with the fit here as well as
+    in the filter, Intel 0.0275 m instead of 0.0259 m)."""
     import numba
 
     from rbpf.filter import CLIMB_GROUPS_PER_THREAD

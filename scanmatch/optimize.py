@@ -1,16 +1,122 @@
-"""Finding the mode of the scan score: GMapping's step-halving hill climb, annealed coarse to fine."""
+"""Finding the mode of the scan score: GMapping's step-halving hill climb, annealed coarse to fine, and
+optionally, once the score is sharp, a fit that moves straight to the mode (:func:`fit_mode`)."""
+
+import math
 
 import numpy as np
 from numba import njit
 
-from scanmatch.score import read_patches, score_pose, scores_patched
+from scanmatch.score import laser_frame, nearest, nearest_patched, read_patches, score_pose, scores_patched
+
+FIT_TOL_XY = 1e-4    # the fit stops when its step moves the robot less than this (m) ...
+FIT_TOL_TH = 1e-4    # ... and turns it less than this (rad)
+
+
+@njit(cache=True)
+def fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, occ, mean, org,
+             patched):
+    """One pass over the beams at robot pose (x, y, th): the score (:func:`scanmatch.score.score_pose`'s, to the
+    bit; with ``patched``, cells from the patches ``occ``, ``mean``, ``org`` where they hold them, from the map
+    elsewhere) and
+    the rigid motion that best moves the end points onto their nearest mean hit points with the score's
+    weights, exp(-d^2 / (2 sigma^2)) (weighted least squares, solved exactly in 2-D).
+
+    Returns (score, matched beams, x', y', th'): the robot moved by that motion."""
+    lx, ly, cl, sl = laser_frame(x, y, th, mount)
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    ks = 0.5 / (sigma * sigma)
+    sc = 0.0
+    nf = 0
+    sw = spx = spy = sqx = sqy = sxx = sxy = syx = syy = 0.0
+    for b in range(bx.shape[0]):
+        ex = lx + cl * bx[b] - sl * by[b]
+        ey = ly + sl * bx[b] + cl * by[b]
+        px = lx + cl * fx[b] - sl * fy[b]
+        py = ly + sl * fx[b] + cl * fy[b]
+        ie = int(math.floor(ex * inv))
+        je = int(math.floor(ey * inv))
+        di = int(math.floor(px * inv)) - ie
+        dj = int(math.floor(py * inv)) - je
+        if patched:
+            best, mx, my = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie,
+                                           je, di, dj, kernel)
+        else:
+            best, mx, my = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+        if best < math.inf:
+            w = math.exp(-best * ks)
+            sc += w
+            nf += 1
+            # about the laser, so that the sums keep their precision far from the origin
+            ux = ex - lx
+            uy = ey - ly
+            vx = mx - lx
+            vy = my - ly
+            sw += w
+            spx += w * ux
+            spy += w * uy
+            sqx += w * vx
+            sqy += w * vy
+            sxx += w * ux * vx
+            sxy += w * ux * vy
+            syx += w * uy * vx
+            syy += w * uy * vy
+    if nf < 3 or sw <= 0.0:
+        return sc, nf, x, y, th
+    mpx = spx / sw
+    mpy = spy / sw
+    mqx = sqx / sw
+    mqy = sqy / sw
+    hxx = sxx / sw - mpx * mqx
+    hxy = sxy / sw - mpx * mqy
+    hyx = syx / sw - mpy * mqx
+    hyy = syy / sw - mpy * mqy
+    phi = math.atan2(hxy - hyx, hxx + hyy)
+    c = math.cos(phi)
+    s = math.sin(phi)
+    tx = mqx - (c * mpx - s * mpy)
+    ty = mqy - (s * mpx + c * mpy)
+    # the motion v -> l + R (v - l) + t (world frame) applied to the robot
+    rx = x - lx
+    ry = y - ly
+    return sc, nf, lx + c * rx - s * ry + tx, ly + s * rx + c * ry + ty, th + phi
+
+
+@njit(cache=True)
+def fit_mode(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, iterations,
+             occ, mean, org):
+    """The mode of the sharp score near (x, y, th) by iterated reweighted fitting: each pass pairs every end
+    point with its nearest mean hit point, weights it by its score term and moves the robot by the weighted
+    least-squares motion (a minorize-maximize step: with the pairs held, the score cannot drop), while the
+    score rises, at most ``iterations`` passes, until the step is below FIT_TOL_XY / FIT_TOL_TH.
+
+    ``occ``, ``mean``, ``org``: a patch slot with room for every beam, read here at (x, y, th) (patches of one
+    cell's reach: the fit starts within a cell of the mode); a slot with room for fewer reads the map.
+    Returns (x, y, th, score at sigma, passes)."""
+    patched = occ.shape[0] >= bx.shape[0]
+    if patched:
+        read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org)
+    cur, nf, nx, ny, nt = fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel,
+                                   sigma, occ, mean, org, patched)
+    passes = 1
+    for _ in range(iterations):
+        if abs(nt - th) < FIT_TOL_TH and math.hypot(nx - x, ny - y) < FIT_TOL_XY:
+            break
+        s2, nf2, mx, my, mt = fit_pass(pool, st, table, tox, toy, shift, res, nx, ny, nt, mount, bx, by, fx, fy,
+                                       kernel, sigma, occ, mean, org, patched)
+        passes += 1
+        if not s2 > cur:
+            break
+        x, y, th, cur = nx, ny, nt, s2
+        nx, ny, nt = mx, my, mt
+    return x, y, th, cur, passes
 
 ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 
 @njit(cache=True)
 def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma,
-               lsigma, null_lik, lstep, astep, iterations, coarse, occ, mean, org):
+               lsigma, null_lik, lstep, astep, iterations, coarse, occ, mean, org, fit=0, fit_from=2):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
     raises the score, else halve the steps, ``iterations`` times.
 
@@ -20,12 +126,18 @@ def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
     beam); the rounds at the sharp peak use every beam. From the first of those rounds on, each beam's cells
     are read once into its patch (``occ``, ``mean``, ``org``: one slot of
     :func:`scanmatch.score.patch_workspace`, with room for every beam; a slot with room for fewer reads the
-    map each time) and scored from there, with the same result. Returns (x, y, th, score at sigma,
-    evaluations).
+    map each time) and scored from there, with the same result.
+
+    With ``fit`` > 0, the rounds after the first ``fit_from`` halvings are replaced by :func:`fit_mode` (at most
+    ``fit`` passes; at sigma, however far the score's smoothing has got). Returns (x, y, th, score at sigma,
+    evaluations), a fit's pass counting as one.
     """
     ld = lstep
     ad = astep
     s_eff = max(sigma, ANNEAL * ld)
+    if fit > 0 and fit_from <= 0:
+        return fit_mode(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, fit,
+                        occ, mean, org)
     # the beams in use: one in ``coarse`` while the score is smoothed, every beam from the sharp rounds on
     if coarse > 1 and s_eff > sigma:
         ubx, uby, ufx, ufy = bx[::coarse].copy(), by[::coarse].copy(), fx[::coarse].copy(), fy[::coarse].copy()
@@ -97,6 +209,10 @@ def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
         ld *= 0.5
         ad *= 0.5
         s_new = max(sigma, ANNEAL * ld)
+        if fit > 0 and refinement >= fit_from:
+            rx, ry, rt, rs, passes = fit_mode(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy,
+                                              kernel, sigma, fit, occ, mean, org)
+            return rx, ry, rt, rs, evals + passes
         if s_new != s_eff:
             s_eff = s_new
             if s_eff <= sigma:

@@ -41,8 +41,9 @@ def laser_frame(x, y, th, mount):
 
 @njit(cache=True, inline="always")
 def _window_in_tile(pool, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey):
-    """_nearest_d2 for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile."""
+    """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile."""
     best = math.inf
+    bmx = bmy = 0.0
     for xx in range(2 * kernel + 1):
         a = a0 + xx
         for yy in range(2 * kernel + 1):
@@ -55,7 +56,9 @@ def _window_in_tile(pool, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey):
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
-    return best
+                bmx = mx
+                bmy = my
+    return best, bmx, bmy
 
 
 @njit(cache=True, inline="always")
@@ -97,9 +100,9 @@ def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
             best = math.inf
             if t >= 0:
                 best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel,
-                                       res, ex, ey)
+                                       res, ex, ey)[0]
         else:
-            best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+            best = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)[0]
         if best < math.inf:
             sc += math.exp(-best * ks)
             ll += -best * kl
@@ -224,8 +227,8 @@ def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mou
                     out[j] += nohit
         else:
             for j in range(nj):
-                best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
-                                   djs[j], kernel)
+                best = nearest(pool, st, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
+                                djs[j], kernel)[0]
                 if best < math.inf:
                     out[j] += -best * kl
                 else:
@@ -233,17 +236,18 @@ def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mou
 
 
 @njit(cache=True)
-def _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel):
-    """Squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit point of an occupied
-    cell in its window whose cell (di, dj) further on (toward the laser) is not at or above occ_thr; inf when
-    none."""
+def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel):
+    """(d^2, mx, my): the squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit
+    point (mx, my) of an occupied cell in its window whose cell (di, dj) further on (toward the laser) is not
+    at or above occ_thr; (inf, 0, 0) when none."""
     if _in_one_tile(ie, je, di, dj, kernel, shift):
         t = tile_of(table, tox, toy, shift, ie, je)
         if t < 0:
-            return math.inf
+            return math.inf, 0.0, 0.0
         return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel, res, ex,
                                ey)
     best = math.inf
+    bmx = bmy = 0.0
     for xx in range(-kernel, kernel + 1):
         for yy in range(-kernel, kernel + 1):
             i = ie + xx
@@ -262,7 +266,9 @@ def _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
-    return best
+                bmx = mx
+                bmy = my
+    return best, bmx, bmy
 
 
 # The hill climb's last rounds move each end point by a cell at most (Intel: 95-97 % of end points stay
@@ -312,6 +318,35 @@ def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by,
                     mean[b, a, cc, 1] = pool[t, j & m, i & m, SY] / h
 
 
+@njit(cache=True, inline="always")
+def nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie, je, di, dj, kernel):
+    """:func:`nearest` for beam b's end point, from its patch (:func:`read_patches`) where the window and its
+    back cells lie inside the patch, from the map where they do not: (d^2, mx, my)."""
+    a0 = ie - kernel - org[b, 0]
+    c0 = je - kernel - org[b, 1]
+    if not (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
+            and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
+        return nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+    best = math.inf
+    bmx = bmy = 0.0
+    for xx in range(2 * kernel + 1):
+        a = a0 + xx
+        for yy in range(2 * kernel + 1):
+            cc = c0 + yy
+            if occ[b, a, cc] != 2:
+                continue
+            if occ[b, a + di, cc + dj] != 0:
+                continue
+            mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
+            my = (je - kernel + yy) * res + mean[b, a, cc, 1]
+            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+            if d2 < best:
+                best = d2
+                bmx = mx
+                bmy = my
+    return best, bmx, bmy
+
+
 @njit(cache=True)
 def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, by, fx, fy, kernel, sigma, occ, mean,
                    org, work, out):
@@ -340,26 +375,8 @@ def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, b
             je = int(math.floor(ey * inv))
             di = int(math.floor(px * inv)) - ie
             dj = int(math.floor(py * inv)) - je
-            a0 = ie - kernel - org[b, 0]
-            c0 = je - kernel - org[b, 1]
-            if (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
-                    and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
-                best = math.inf
-                for xx in range(2 * kernel + 1):
-                    a = a0 + xx
-                    for yy in range(2 * kernel + 1):
-                        cc = c0 + yy
-                        if occ[b, a, cc] != 2:
-                            continue
-                        if occ[b, a + di, cc + dj] != 0:
-                            continue
-                        mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
-                        my = (je - kernel + yy) * res + mean[b, a, cc, 1]
-                        d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-                        if d2 < best:
-                            best = d2
-            else:
-                best = _nearest_d2(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+            best = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie, je, di,
+                                   dj, kernel)[0]
             if best < math.inf:
                 out[j] += math.exp(-best * ks)
 

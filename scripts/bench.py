@@ -77,14 +77,14 @@ def run_child(log, out, config, relations=None, env=None):
     return json.loads(line[6:])
 
 
-HEADER = (f"{'variant':<16} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'maps MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
+HEADER = (f"{'variant':<28} {'N':>4} {'wall s':>8} {'cpu s':>8} {'RSS MB':>8} {'maps MB':>8} {'updates':>8} {'RTF':>6} {'ms/upd':>7} "
           f"{'motion':>6} {'match':>6} {'prop':>6} {'wts':>6} {'map':>6} {'resmp':>6} {'out':>6} {'err m':>7} {'err deg':>7}")
 
 
 def _row(r) -> str:
     st = r["stages_s"]
     e = r.get("eval", {})
-    return (f"{r.get('variant', ''):<16.16} {r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
+    return (f"{r.get('variant', ''):<28.28} {r['particles']:>4} {r['wall_s']:>8.1f} {r['cpu_s']:>8.1f} {r['peak_rss_mb']:>8.0f} "
             f"{r.get('maps_mb_peak', float('nan')):>8.0f} {r['updates']:>8} {r['log_duration_s'] / r['wall_s']:>6.1f} "
             f"{1000 * r['wall_s'] / max(r['updates'], 1):>7.1f} {st.get('motion', 0):>6.1f} {st.get('matching', 0):>6.1f} "
             f"{st.get('proposal', 0):>6.1f} {st.get('weights', 0):>6.1f} {st.get('mapping', 0):>6.1f} "

@@ -79,8 +79,9 @@ def integrate_ref(cells, pose, mount, ranges, angles, res, model):
     return cells
 
 
-def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, null_lik):
-    """The lazily evaluated likelihood field, one beam and one neighbour at a time, from a cell dict."""
+def matches_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr):
+    """Per beam: (end point x, y, nearest mean hit point x, y, squared distance), or None where no cell in
+    the end point's window matches; one beam and one neighbour at a time, from a cell dict."""
     x, y, t = pose
     lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
     ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
@@ -92,8 +93,7 @@ def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, l
             return -1.0
         return v[1] / v[2]
 
-    s = l = 0.0
-    nf = 0
+    out = []
     for b in range(len(bx)):
         ex = lx + math.cos(lt) * bx[b] - math.sin(lt) * by[b]
         ey = ly + math.sin(lt) * bx[b] + math.cos(lt) * by[b]
@@ -109,10 +109,20 @@ def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, l
                     v = cells[(i, j)]
                     mx, my = i * res + v[3] / v[1], j * res + v[4] / v[1]
                     d2 = (ex - mx) ** 2 + (ey - my) ** 2
-                    best = d2 if best is None else min(best, d2)
-        if best is not None:
-            s += math.exp(-best / (2 * sigma ** 2))
-            l += -best / lsigma
+                    if best is None or d2 < best[4]:
+                        best = (ex, ey, mx, my, d2)
+        out.append(best)
+    return out
+
+
+def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, null_lik):
+    """The lazily evaluated likelihood field, one beam and one neighbour at a time, from a cell dict."""
+    s = l = 0.0
+    nf = 0
+    for m in matches_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr):
+        if m is not None:
+            s += math.exp(-m[4] / (2 * sigma ** 2))
+            l += -m[4] / lsigma
             nf += 1
         else:
             l += null_lik / lsigma

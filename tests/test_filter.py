@@ -35,6 +35,21 @@ def test_filter_beats_drifting_odometry(sim_drift, run_drift):
     assert est["rot_mean"] < 0.1 * odo["rot_mean"]
 
 
+def test_filter_with_the_fit_beats_drifting_odometry(sim_drift, run_drift, tmp_path):
+    """``--fitIterations``: the climb's last rounds replaced by the fit, the same bounds on the simulated loop
+    (and a different trajectory: the option is in use)."""
+    out = tmp_path / "fit"
+    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--fitIterations", "10"]) == 0
+    odo = _odometry_error(sim_drift)
+    est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["coverage"] == 1.0
+    assert est["trans_mean"] < 0.1 * odo["trans_mean"], (est, odo)
+    assert est["trans_mean"] < 2 * 0.05
+    assert est["rot_mean"] < 0.1 * odo["rot_mean"]
+    assert not filecmp.cmp(out / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
+
+
 def test_outputs(sim_drift, run_drift):
     lines = (run_drift / "trajectory.txt").read_text().splitlines()
     stamps = [s.stamp_str for s in open_log(sim_drift / "sim.clf")]
