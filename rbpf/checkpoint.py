@@ -13,7 +13,8 @@ from rbpf.errors import InputError
 from rbpf.outputs import atomic_open
 
 NAME = "checkpoint.npz"
-VERSION = 3   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states
+VERSION = 4   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states;
+              # 4: uint16 cells (hits, visits, mean hit offsets), log-odds beside them
 
 
 def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) -> str:
@@ -25,7 +26,8 @@ def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) ->
     arrays = {
         "poses": pf.poses, "logw": pf.logw, "acc": pf.acc, "nodes": pf.nodes,
         "last_odom": pf.last_odom if pf.last_odom is not None else np.zeros(3),
-        "pool": g.pool[: g.capacity], "state": g.state[: g.capacity], "ref": g.ref, "free_stack": g.free_stack,
+        "pool": g.pool[: g.capacity], "lo": g.lo[: g.capacity], "state": g.state[: g.capacity], "ref": g.ref,
+        "free_stack": g.free_stack,
         "free_top": g.free_top,
         "tables": g.tables, "tree_parent": t.parent[: t.size], "tree_pose": t.pose[: t.size],
         "tree_scan": t.scan[: t.size],
@@ -66,6 +68,7 @@ def restore(pf, meta, data) -> None:
     pf.rng.bit_generator.state = meta["rng"]
     g.pool = data["pool"].copy()
     g.state = data["state"].copy()
+    g.lo = data["lo"].copy()
     g.ref = data["ref"].copy()
     g.free_stack = data["free_stack"].copy()
     g.free_top = data["free_top"].copy()

@@ -16,9 +16,11 @@ import numpy as np
 from numba import njit, prange
 
 from rbpf.raycast import ray_cells
-from scanmatch.tiles import HITS, LO, NCH, SX, SY, VISITS, empty_pool, empty_state
+from scanmatch.tiles import HITS, MX, MY, NCH, VISITS, empty_log_odds, empty_pool, empty_state
 
-__all__ = ["GridSet", "LO", "HITS", "VISITS", "SX", "SY", "NCH"]
+LO = -1   # GridSet.window's channel for the log-odds (kept beside the pool, not in it)
+
+__all__ = ["GridSet", "LO", "HITS", "VISITS", "MX", "MY", "NCH"]
 
 
 @njit(cache=True)
@@ -124,23 +126,23 @@ def _make_writable(ref, free_stack, free_top, tables, which, out_x, out_y, count
 
 
 @njit(cache=True, parallel=True)
-def _fill_tiles(pool, state, dst, src, nd, prior):
+def _fill_tiles(pool, lo, state, dst, src, nd, prior):
     """Tile dst[d] := a copy of tile src[d], or never observed where src[d] = -1 (the tiles in parallel: the
     destinations were free, so none is a source)."""
+    has_lo = lo.shape[0] > 0
     for d in prange(nd):
         new = dst[d]
         t = src[d]
         if t < 0:
-            for a in range(pool.shape[1]):
-                for bb in range(pool.shape[2]):
-                    for ch in range(pool.shape[3]):
-                        pool[new, a, bb, ch] = 0.0
-                    if pool.shape[3] > LO:
-                        pool[new, a, bb, LO] = prior
-                    state[new, a, bb] = 0
+            pool[new] = 0
+            state[new] = 0
+            if has_lo:
+                lo[new] = prior
         else:
             pool[new] = pool[t]
             state[new] = state[t]
+            if has_lo:
+                lo[new] = lo[t]
 
 
 class GridSet:
@@ -149,8 +151,9 @@ class GridSet:
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
     prior        log-odds of a cell never observed (l_0)
-    log_odds     whether the cells keep log-odds (LO); without them, 16 bytes a cell instead of 20 (+ 1, the state): the
-                 counting model and mean hit points, all the scan matcher reads
+    log_odds     whether the cells keep log-odds (``lo``, float32 beside the pool); without them, 9 bytes a cell
+                 instead of 13 (the pool's 8 and the state's 1): the counting model and mean hit points, all the
+                 scan matcher reads
     occ_thr      the hits / visits above which a cell is occupied for the scan matcher: ``state`` (one byte a
                  cell, the pool's tile ids) holds each cell's :func:`scanmatch.tiles.occupancy_state` for it
     """
@@ -170,11 +173,13 @@ class GridSet:
         self.toy = 0
         self._epoch = 0
         self.peak_in_use = 0   # the most tiles in use at once (checked after each make_writable)
+        self._log_odds = bool(log_odds)
         self._empty(n_maps, capacity, log_odds)
 
     def _empty(self, n_maps: int, capacity: int, log_odds: bool) -> None:
         """No map, and a pool of ``capacity`` free tiles."""
-        self.pool = empty_pool(capacity, self.tile_shift, log_odds)
+        self.pool = empty_pool(capacity, self.tile_shift)
+        self.lo = empty_log_odds(capacity, self.tile_shift, log_odds)
         self.state = empty_state(capacity, self.tile_shift)
         self.ref = np.zeros(capacity, dtype=np.int32)
         self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
@@ -191,7 +196,7 @@ class GridSet:
     @property
     def log_odds(self) -> bool:
         """Whether the cells keep log-odds (else only the counting model)."""
-        return self.pool.shape[3] > LO
+        return self._log_odds
 
     @property
     def capacity(self) -> int:
@@ -203,7 +208,8 @@ class GridSet:
 
     @property
     def tile_bytes(self) -> int:
-        return self.tile_size * self.tile_size * (self.pool.shape[3] * 4 + 1)
+        return self.tile_size * self.tile_size * (self.pool.shape[3] * self.pool.itemsize + 1
+                                                  + (4 if self.log_odds else 0))
 
     def nbytes_in_use(self) -> int:
         return self.tiles_in_use * self.tile_bytes + self.tables.nbytes
@@ -229,6 +235,10 @@ class GridSet:
         state = np.empty((new,) + self.state.shape[1:], dtype=np.uint8)
         _move_rows(self.state, state)
         self.state = state
+        if self.log_odds:
+            lo = np.empty((new,) + self.lo.shape[1:], dtype=np.float32)
+            _move_rows(self.lo, lo)
+            self.lo = lo
         ref = np.zeros(new, dtype=np.int32)
         ref[:old] = self.ref
         self.ref = ref
@@ -303,7 +313,7 @@ class GridSet:
             status, self._epoch, nd = _make_writable(self.ref, self.free_stack, self.free_top, self.tables, which,
                                                      self._lists[0], self._lists[1], counts, self._seen, self._epoch,
                                                      dst, src)
-            _fill_tiles(self.pool, self.state, dst, src, nd, self.prior)
+            _fill_tiles(self.pool, self.lo, self.state, dst, src, nd, self.prior)
             if status == 0:
                 self.peak_in_use = max(self.peak_in_use, self.tiles_in_use)
                 return
@@ -321,12 +331,15 @@ class GridSet:
 
     def window(self, k: int, i0: int, j0: int, width: int, height: int, channel: int = LO,
                fill: float = 0.0) -> np.ndarray:
-        """Dense float32 copy of one channel of map k for cells [i0, i0+width) x [j0, j0+height);
-        row 0 = lowest y. Cells in tiles never observed get ``fill``."""
-        if channel >= self.pool.shape[3]:
-            raise ValueError("these maps keep no log-odds (GridSet(log_odds=False)); read the counting model")
+        """Dense float32 copy of one channel of map k (HITS, VISITS, MX, MY of the pool, or LO, the log-odds) for
+        cells [i0, i0+width) x [j0, j0+height); row 0 = lowest y. Cells in tiles never observed get ``fill``."""
         out = np.full((height, width), fill, dtype=np.float32)
-        _copy_window(self.pool, self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, channel, out)
+        if channel == LO:
+            if not self.log_odds:
+                raise ValueError("these maps keep no log-odds (GridSet(log_odds=False)); read the counting model")
+            _copy_window(self.lo[..., None], self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, 0, out)
+        else:
+            _copy_window(self.pool, self.tables[k], self.tox, self.toy, self.tile_shift, i0, j0, channel, out)
         return out
 
 

@@ -33,7 +33,7 @@ from numba import njit, prange
 
 from rbpf.outputs import OCCUPIED_THRESH
 from rbpf.raycast import max_cells, ray_cells
-from scanmatch.tiles import HITS, LO, SX, SY, VISITS, occupancy_state
+from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS, VISITS_MAX, occupancy_state
 
 
 # no-return rays stop at cells the map files call occupied
@@ -96,19 +96,47 @@ def beam_ends(poses, mount, ranges, angles, max_range, max_urange):
     return lx, ly, ex, ey, hit
 
 
+MARK = 0x8000   # the top bit of a cell's VISITS: the end cell of one of this scan's hits (see _integrate)
+
+
 @njit(cache=True, inline="always")
-def _observe(pool, t, a, b, dl, l_min, l_max, has_lo):
-    """One inverse-sensor-model update of cell (a, b) of tile t: log-odds += dl, clamped (where the pool keeps
+def _visit(pool, t, a, b):
+    """One more visit of cell (a, b) of tile t; at VISITS_MAX visits both counters are halved (their ratio
+    kept to within a count), so they never reach the mark bit."""
+    v = pool[t, a, b, VISITS]
+    if v >= VISITS_MAX:
+        pool[t, a, b, HITS] = (pool[t, a, b, HITS] + 1) >> 1
+        v = v >> 1
+    pool[t, a, b, VISITS] = v + 1
+
+
+@njit(cache=True, inline="always")
+def _observe(pool, lo, t, a, b, dl, l_min, l_max, has_lo):
+    """One inverse-sensor-model update of cell (a, b) of tile t: log-odds += dl, clamped (where the map keeps
     log-odds); one more visit."""
     if has_lo:
-        pool[t, a, b, LO] = min(max(pool[t, a, b, LO] + dl, l_min), l_max)
-    pool[t, a, b, VISITS] += 1.0
+        lo[t, a, b] = min(max(lo[t, a, b] + dl, l_min), l_max)
+    _visit(pool, t, a, b)
+
+
+@njit(cache=True, inline="always")
+def _hit(pool, t, a, b, ox, oy, res):
+    """One more hit of cell (a, b) of tile t at offset (ox, oy) metres from its lower-left corner: the running
+    mean of the hit offsets (MX, MY, in 1/QSCALE of a cell, rounded) takes it in."""
+    h = pool[t, a, b, HITS] + 1
+    pool[t, a, b, HITS] = h
+    qx = min(max(ox / res * QSCALE, 0.0), QSCALE - 1.0)
+    qy = min(max(oy / res * QSCALE, 0.0), QSCALE - 1.0)
+    mx = np.float64(pool[t, a, b, MX])
+    my = np.float64(pool[t, a, b, MY])
+    pool[t, a, b, MX] = np.uint16(math.floor(mx + (qx - mx) / h + 0.5))
+    pool[t, a, b, MY] = np.uint16(math.floor(my + (qy - my) / h + 0.5))
 
 
 @njit(cache=True, inline="always")
 def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
-    """Mark (``on``) or unmark the end cells of the hits of ray set q in map k: a marked cell's visits v are
-    stored as -(v + 1), so the ray tracing sees the mark in the cell it reads anyway."""
+    """Mark (``on``) or unmark the end cells of the hits of ray set q in map k: a marked cell's VISITS has its
+    MARK bit set, so the ray tracing sees the mark in the cell it reads anyway."""
     m = (1 << shift) - 1
     for b in range(hit.shape[0]):
         if hit[b] and ex[q, b] == ex[q, b]:
@@ -116,28 +144,28 @@ def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
             j = int(math.floor(ey[q, b] * inv))
             t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
             v = pool[t, j & m, i & m, VISITS]
-            if on and v >= 0.0:
-                pool[t, j & m, i & m, VISITS] = -(v + 1.0)
-            elif not on and v < 0.0:
-                pool[t, j & m, i & m, VISITS] = -v - 1.0
+            if on:
+                pool[t, j & m, i & m, VISITS] = v | MARK
+            else:
+                pool[t, j & m, i & m, VISITS] = v & (MARK - 1)
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ, l_free,
-               l_0, l_min, l_max, nbuf, stop_lo):
+def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ,
+               l_free, l_0, l_min, l_max, nbuf, stop_lo):
     m = (1 << shift) - 1
     inv = 1.0 / res
     d_occ = l_occ - l_0
     d_free = l_free - l_0
     nb = ex.shape[1]
-    has_lo = pool.shape[3] > LO
+    has_lo = lo.shape[0] > 0
     for q in prange(which.shape[0]):
         k = which[q]
         bi = np.empty(nbuf, dtype=np.int64)
         bj = np.empty(nbuf, dtype=np.int64)
-        # 1. the end cells of this scan's hits are marked (visits v stored as -(v + 1)): other beams of the same
-        # scan do not clear them (a dense laser's grazing rays would otherwise wear walls away). The tiles are
-        # this map's own (made writable along every ray), and the marks are undone in step 3.
+        # 1. the end cells of this scan's hits are marked (the MARK bit of their visits): other beams of the
+        # same scan do not clear them (a dense laser's grazing rays would otherwise wear walls away). The tiles
+        # are this map's own (made writable along every ray), and the marks are undone in step 3.
         _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, True)
         # 2. the free cells of every ray (the end cell of a hit excluded)
         for b in range(nb):
@@ -152,22 +180,22 @@ def _integrate(pool, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly
                 i = bi[c]
                 j = bj[c]
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                if pool[t, j & m, i & m, VISITS] < 0.0:
+                if pool[t, j & m, i & m, VISITS] & MARK:
                     blocked = blocked or noret[b]
                     continue
                 # a no-return ray meeting a cell the map holds as occupied: more likely a return the laser
                 # missed (a dark or shiny surface, a dropout) than a way through the wall; from there on it
                 # changes no log-odds (the counting model still counts the visit)
-                blocked = blocked or (noret[b] and has_lo and pool[t, j & m, i & m, LO] >= stop_lo)
+                blocked = blocked or (noret[b] and has_lo and lo[t, j & m, i & m] >= stop_lo)
                 if blocked:
-                    pool[t, j & m, i & m, VISITS] += 1.0
+                    _visit(pool, t, j & m, i & m)
                 else:
-                    _observe(pool, t, j & m, i & m, d_free, l_min, l_max, has_lo)
+                    _observe(pool, lo, t, j & m, i & m, d_free, l_min, l_max, has_lo)
                 # one more visit only lowers hits / visits, and a cell never hit stays in state 0 (tested on its
                 # hits, in the cell just written, so the free cells' state bytes are not read)
-                if pool[t, j & m, i & m, HITS] > 0.0:
-                    state[t, j & m, i & m] = occupancy_state(pool[t, j & m, i & m, HITS],
-                                                             pool[t, j & m, i & m, VISITS], occ_thr)
+                if pool[t, j & m, i & m, HITS] > 0:
+                    state[t, j & m, i & m] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
+                                                             np.float64(pool[t, j & m, i & m, VISITS]), occ_thr)
         # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
         _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, False)
         for b in range(nb):
@@ -177,12 +205,10 @@ def _integrate(pool, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly
                 i = int(math.floor(x1 * inv))
                 j = int(math.floor(y1 * inv))
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-                _observe(pool, t, j & m, i & m, d_occ, l_min, l_max, has_lo)
-                pool[t, j & m, i & m, HITS] += 1.0
-                pool[t, j & m, i & m, SX] += x1 - i * res
-                pool[t, j & m, i & m, SY] += y1 - j * res
-                state[t, j & m, i & m] = occupancy_state(pool[t, j & m, i & m, HITS], pool[t, j & m, i & m, VISITS],
-                                                         occ_thr)
+                _observe(pool, lo, t, j & m, i & m, d_occ, l_min, l_max, has_lo)
+                _hit(pool, t, j & m, i & m, x1 - i * res, y1 - j * res, res)
+                state[t, j & m, i & m] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
+                                                         np.float64(pool[t, j & m, i & m, VISITS]), occ_thr)
 
 
 def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorModel) -> None:
@@ -208,8 +234,8 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
-    _integrate(grids.pool, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy, grids.tile_shift,
-               grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
+    _integrate(grids.pool, grids.lo, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
+               grids.tile_shift, grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
                float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 
 

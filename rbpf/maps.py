@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numba import njit
 
-from rbpf.grid import GridSet, tile_at
-from scanmatch.tiles import HITS, LO, VISITS
+from rbpf.grid import LO, GridSet, tile_at
+from scanmatch.tiles import HITS, VISITS
 
 
 def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
@@ -72,13 +72,13 @@ def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
     w, h = i1 - i0, j1 - j0
     f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
     out = np.empty((-(-h // f), -(-w // f)), dtype=np.uint8)
-    _thumbnail(grids.pool, grids.tables[k], grids.tox, grids.toy, grids.tile_shift, i0, j0, w, h, f,
+    _thumbnail(grids.pool, grids.lo, grids.tables[k], grids.tox, grids.toy, grids.tile_shift, i0, j0, w, h, f,
                model == "counting" or not grids.log_odds, out)
     return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
 
 
 @njit(cache=True)
-def _thumbnail(pool, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
+def _thumbnail(pool, lo, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
     m = (1 << tshift) - 1
     best = np.full(out.shape, -np.inf)
     for r in range(h):
@@ -92,7 +92,7 @@ def _thumbnail(pool, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
             vis = np.float64(pool[t, j & m, i & m, VISITS])
             if vis <= 0:
                 continue
-            v = np.float64(pool[t, j & m, i & m, HITS]) / vis if counting else np.float64(pool[t, j & m, i & m, LO])
+            v = np.float64(pool[t, j & m, i & m, HITS]) / vis if counting else np.float64(lo[t, j & m, i & m])
             if v > best[rr, c // f]:
                 best[rr, c // f] = v
     for a in range(out.shape[0]):

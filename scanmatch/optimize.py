@@ -6,7 +6,8 @@ import math
 import numpy as np
 from numba import njit
 
-from scanmatch.score import laser_frame, nearest, nearest_patched, read_patches, score_pose, scores_patched
+from scanmatch.score import (end_cell, laser_frame, nearest, nearest_patched, read_patches, score_pose,
+                             scores_patched)
 
 FIT_TOL_XY = 1e-4    # the fit stops when its step moves the robot less than this (m) ...
 FIT_TOL_TH = 1e-4    # ... and turns it less than this (rad)
@@ -30,14 +31,7 @@ def fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx,
     nf = 0
     sw = spx = spy = sqx = sqy = sxx = sxy = syx = syy = 0.0
     for b in range(bx.shape[0]):
-        ex = lx + cl * bx[b] - sl * by[b]
-        ey = ly + sl * bx[b] + cl * by[b]
-        px = lx + cl * fx[b] - sl * fy[b]
-        py = ly + sl * fx[b] + cl * fy[b]
-        ie = int(math.floor(ex * inv))
-        je = int(math.floor(ey * inv))
-        di = int(math.floor(px * inv)) - ie
-        dj = int(math.floor(py * inv)) - je
+        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
         if patched:
             best, mx, my = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie,
                                            je, di, dj, kernel)

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from scanmatch.tiles import HITS, SX, SY, tile_of
+from scanmatch.tiles import MX, MY, mean_point, tile_of
 
 
 @njit(cache=True, inline="always")
@@ -40,8 +40,24 @@ def laser_frame(x, y, th, mount):
 
 
 @njit(cache=True, inline="always")
-def _window_in_tile(pool, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey):
-    """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile."""
+def end_cell(lx, ly, cl, sl, bx, by, fx, fy, inv):
+    """A beam's end point (ex, ey) for the laser at (lx, ly) heading (cl, sl) (see :func:`laser_frame`), the
+    end point's cell (ie, je), and the step (di, dj) from that cell to the cell of its free-check point (fx,
+    fy): (ex, ey, ie, je, di, dj)."""
+    ex = lx + cl * bx - sl * by
+    ey = ly + sl * bx + cl * by
+    px = lx + cl * fx - sl * fy
+    py = ly + sl * fx + cl * fy
+    ie = int(math.floor(ex * inv))
+    je = int(math.floor(ey * inv))
+    return ex, ey, ie, je, int(math.floor(px * inv)) - ie, int(math.floor(py * inv)) - je
+
+
+@njit(cache=True, inline="always")
+def _window_in_tile(cells, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey, cx):
+    """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile: states
+    ``st[t, row, column]``, mean hit offsets ``cells[t, row, column, cx]`` (x) and ``[..., cx + 1]`` (y) (the pool
+    and MX, or a beam's patch, :func:`read_patches`, and 0)."""
     best = math.inf
     bmx = bmy = 0.0
     for xx in range(2 * kernel + 1):
@@ -50,9 +66,8 @@ def _window_in_tile(pool, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey):
             c = c0 + yy
             if st[t, c, a] != 2 or st[t, c + dj, a + di] != 0:
                 continue
-            h = pool[t, c, a, HITS]
-            mx = (ie - kernel + xx) * res + pool[t, c, a, SX] / h
-            my = (je - kernel + yy) * res + pool[t, c, a, SY] / h
+            mx = mean_point(ie - kernel + xx, cells[t, c, a, cx], res)
+            my = mean_point(je - kernel + yy, cells[t, c, a, cx + 1], res)
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
@@ -86,21 +101,14 @@ def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
     ks = 0.5 / (sigma * sigma)
     kl = 1.0 / lsigma
     for b in range(bx.shape[0]):
-        ex = lx + cl * bx[b] - sl * by[b]
-        ey = ly + sl * bx[b] + cl * by[b]
-        px = lx + cl * fx[b] - sl * fy[b]
-        py = ly + sl * fx[b] + cl * fy[b]
-        ie = int(math.floor(ex * inv))
-        je = int(math.floor(ey * inv))
-        di = int(math.floor(px * inv)) - ie
-        dj = int(math.floor(py * inv)) - je
+        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
         if _in_one_tile(ie, je, di, dj, kernel, shift):
             # most windows: one tile, looked up once
             t = tile_of(table, tox, toy, shift, ie, je)
             best = math.inf
             if t >= 0:
                 best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel,
-                                       res, ex, ey)[0]
+                                       res, ex, ey, MX)[0]
         else:
             best = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)[0]
         if best < math.inf:
@@ -203,9 +211,8 @@ def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mou
                         continue
                     occ[a, bb] = st[t, jj & m, i & m]
                     if occ[a, bb] == 2:
-                        h = pool[t, jj & m, i & m, HITS]
-                        pmx[a, bb] = i * res + pool[t, jj & m, i & m, SX] / h
-                        pmy[a, bb] = jj * res + pool[t, jj & m, i & m, SY] / h
+                        pmx[a, bb] = mean_point(i, pool[t, jj & m, i & m, MX], res)
+                        pmy[a, bb] = mean_point(jj, pool[t, jj & m, i & m, MY], res)
             for j in range(nj):
                 ex = exs[j]
                 ey = eys[j]
@@ -245,7 +252,7 @@ def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
         if t < 0:
             return math.inf, 0.0, 0.0
         return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel, res, ex,
-                               ey)
+                               ey, MX)
     best = math.inf
     bmx = bmy = 0.0
     for xx in range(-kernel, kernel + 1):
@@ -260,9 +267,8 @@ def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
             t2 = tile_of(table, tox, toy, shift, i2, j2)
             if t2 >= 0 and st[t2, j2 & m, i2 & m] != 0:
                 continue
-            h = pool[t, j & m, i & m, HITS]
-            mx = i * res + pool[t, j & m, i & m, SX] / h
-            my = j * res + pool[t, j & m, i & m, SY] / h
+            mx = mean_point(i, pool[t, j & m, i & m, MX], res)
+            my = mean_point(j, pool[t, j & m, i & m, MY], res)
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
@@ -280,18 +286,19 @@ PATCH_SIDE = 2 * (PATCH_REACH + 2) + 1   # + the kernel (1 cell) + the back cell
 
 
 def patch_workspace(slots: int, beams: int):
-    """Room for the patches of ``slots`` climbs at once, ``beams`` beams each: occupancy state (0: hits /
-    visits below occ_thr or unobserved, 1: equal, 2: above), mean hit point offset (x, y), patch origin."""
+    """Room for the patches of ``slots`` climbs at once, ``beams`` beams each, laid out as tiles are (row = y):
+    occupancy state (0: hits / visits below occ_thr or unobserved, 1: equal, 2: above), the mean hit point's
+    offset channels (MX, MY), patch origin."""
     return (np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE), dtype=np.uint8),
-            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.float32),
+            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.uint16),
             np.zeros((slots, beams, 2), dtype=np.int64))
 
 
 @njit(cache=True)
 def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org):
     """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their state (``st``; 0
-    where never observed) into ``occ[b]``, the mean hit point's offset from the cell corner (SX / HITS,
-    SY / HITS, float32 as the map computes it) into ``mean[b]``, and the patch's first cell into ``org[b]``."""
+    where never observed) into ``occ[b]``, the mean hit point's offset channels (MX, MY) into ``mean[b]``, and
+    the patch's first cell into ``org[b]``."""
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
@@ -307,15 +314,14 @@ def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by,
             i = i0 + a
             for cc in range(PATCH_SIDE):
                 j = j0 + cc
-                occ[b, a, cc] = 0
+                occ[b, cc, a] = 0
                 t = tile_of(table, tox, toy, shift, i, j)
                 if t < 0:
                     continue
-                occ[b, a, cc] = st[t, j & m, i & m]
-                if occ[b, a, cc] == 2:
-                    h = pool[t, j & m, i & m, HITS]
-                    mean[b, a, cc, 0] = pool[t, j & m, i & m, SX] / h
-                    mean[b, a, cc, 1] = pool[t, j & m, i & m, SY] / h
+                occ[b, cc, a] = st[t, j & m, i & m]
+                if occ[b, cc, a] == 2:
+                    mean[b, cc, a, 0] = pool[t, j & m, i & m, MX]
+                    mean[b, cc, a, 1] = pool[t, j & m, i & m, MY]
 
 
 @njit(cache=True, inline="always")
@@ -327,24 +333,7 @@ def nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b,
     if not (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
             and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
         return nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
-    best = math.inf
-    bmx = bmy = 0.0
-    for xx in range(2 * kernel + 1):
-        a = a0 + xx
-        for yy in range(2 * kernel + 1):
-            cc = c0 + yy
-            if occ[b, a, cc] != 2:
-                continue
-            if occ[b, a + di, cc + dj] != 0:
-                continue
-            mx = (ie - kernel + xx) * res + mean[b, a, cc, 0]
-            my = (je - kernel + yy) * res + mean[b, a, cc, 1]
-            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-            if d2 < best:
-                best = d2
-                bmx = mx
-                bmy = my
-    return best, bmx, bmy
+    return _window_in_tile(mean, occ, b, a0, c0, ie, je, di, dj, kernel, res, ex, ey, 0)
 
 
 @njit(cache=True)
@@ -367,14 +356,7 @@ def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, b
             ly = work[j, 1]
             cl = work[j, 2]
             sl = work[j, 3]
-            ex = lx + cl * bx[b] - sl * by[b]
-            ey = ly + sl * bx[b] + cl * by[b]
-            px = lx + cl * fx[b] - sl * fy[b]
-            py = ly + sl * fx[b] + cl * fy[b]
-            ie = int(math.floor(ex * inv))
-            je = int(math.floor(ey * inv))
-            di = int(math.floor(px * inv)) - ie
-            dj = int(math.floor(py * inv)) - je
+            ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
             best = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie, je, di,
                                    dj, kernel)[0]
             if best < math.inf:
@@ -383,7 +365,7 @@ def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, b
 
 class PatchSlots:
     """Patch workspaces for climbs run in parallel, kept from call to call and grown to the widest scan seen
-    (each slot: ``beams`` x PATCH_SIDE^2 cells, 9 bytes a cell)."""
+    (each slot: ``beams`` x PATCH_SIDE^2 cells, 5 bytes a cell)."""
 
     def __init__(self, slots: int):
         self.slots = max(1, int(slots))

@@ -1,17 +1,18 @@
 """The tiled grid layout shared by the mapper (writer) and the scan matcher (reader).
 
-A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a float32 array of
-shape ``(M, T, T, NCH)`` (or ``NCH - 1``: a pool without the log-odds channel, for maps that are only matched
-against); a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
+A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a uint16 array of
+shape ``(M, T, T, NCH)``; a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
 entry -1 means "never observed". Table entry ``[ty, tx]`` holds the cells with global indices
 ``i in [(tx + tox) * T, (tx + tox + 1) * T)`` and ``j`` likewise with ``ty + toy``; cell ``(i, j)`` covers
 ``[i * res, (i + 1) * res) x [j * res, (j + 1) * res)`` in world metres, so the grid grows in every direction
 by moving the table's origin ``(tox, toy)`` (in tiles).
 
-Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters, ``SX``/``SY`` the sum of the hit
-points' offsets from the cell's lower-left corner (metres), so the mean hit point is
-``(i * res + SX / HITS, j * res + SY / HITS)``, and last ``LO``, the log-odds of occupancy, which the scan
-matcher never reads.
+Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters (at most VISITS_MAX: a cell
+visited more often has both halved, which keeps their ratio), ``MX``/``MY`` the mean hit point's offset from
+the cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), so the mean hit point is
+``((i + MX / QSCALE) * res, (j + MY / QSCALE) * res)`` (:func:`mean_point`). 8 bytes a cell instead of the
+16 of float32 counters and sums. The log-odds of occupancy, which the scan matcher never reads, live beside
+the pool in a float32 array ``(M, T, T)`` for the maps that keep them (``(0, T, T)`` for those that do not).
 
 Beside the pool, the matcher's occupancy state of every cell, a uint8 array ``(M, T, T)`` with the pool's tile
 ids (:func:`occupancy_state` of the cell's counters, kept up to date by the mapper): the scan matcher tests
@@ -21,8 +22,16 @@ cells against it instead of dividing hits by visits for every cell it looks at.
 import numpy as np
 from numba import njit
 
-HITS, VISITS, SX, SY, LO = 0, 1, 2, 3, 4
-NCH = 5
+HITS, VISITS, MX, MY = 0, 1, 2, 3
+NCH = 4
+QSCALE = 65536.0        # MX, MY: 1/QSCALE of a cell (0.76 um at 5 cm)
+VISITS_MAX = 32767      # the top bit of VISITS is the mapper's mark (see rbpf.mapper)
+
+
+@njit(cache=True, inline="always")
+def mean_point(i, q, res):
+    """World coordinate of a cell's mean hit point along one axis: cell index i, its offset channel q."""
+    return (i + q * (1.0 / QSCALE)) * res
 
 
 @njit(cache=True, inline="always")
@@ -49,9 +58,15 @@ def occupancy_state(hits, visits, occ_thr):
     return 0
 
 
-def empty_pool(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarray:
+def empty_pool(n_tiles: int, shift: int) -> np.ndarray:
     t = 1 << shift
-    return np.zeros((n_tiles, t, t, NCH if log_odds else NCH - 1), dtype=np.float32)
+    return np.zeros((n_tiles, t, t, NCH), dtype=np.uint16)
+
+
+def empty_log_odds(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarray:
+    """The log-odds beside a pool of ``n_tiles`` tiles, or none (``(0, T, T)``)."""
+    t = 1 << shift
+    return np.zeros((n_tiles if log_odds else 0, t, t), dtype=np.float32)
 
 
 def empty_state(n_tiles: int, shift: int) -> np.ndarray:

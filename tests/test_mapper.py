@@ -6,21 +6,34 @@ import pytest
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
-from scanmatch.tiles import HITS, LO, SX, SY, VISITS
+from rbpf.grid import LO
+from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS, VISITS_MAX
 
 
 def _dense_cells(g, k=0):
-    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy] (the reference's order)."""
+    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy] (the reference's order; sx,
+    sy: the mean hit offset times the hits, as the reference's sums; lo NaN for maps without log-odds)."""
     out = {}
     t = g.tile_size
     for ty, tx in zip(*np.nonzero(g.tables[k] >= 0)):
-        tile = g.pool[g.tables[k, ty, tx]]
+        tid = g.tables[k, ty, tx]
+        tile = g.pool[tid]
         for a in range(t):
             for b in range(t):
                 v = tile[a, b]
                 if v[VISITS] > 0:
-                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [float(v[c]) for c in (LO, HITS, VISITS, SX, SY)]
+                    lo = float(g.lo[tid, a, b]) if g.log_odds else math.nan
+                    h = float(v[HITS])
+                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [
+                        lo, h, float(v[VISITS]), h * float(v[MX]) / QSCALE * g.resolution,
+                        h * float(v[MY]) / QSCALE * g.resolution]
     return out
+
+
+def _mean_bound(hits, res):
+    """How far a cell's mean hit offset may lie from the exact mean: each hit's running-mean update rounds to
+    half a unit of 1/QSCALE cell, and the errors add up to at most (hits + 1) / 4 units."""
+    return (hits + 1) / 4.0 / QSCALE * res + 1e-12
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -44,18 +57,21 @@ def test_integrate_matches_reference(seed):
     got = _dense_cells(g)
     assert set(got) == set(ref)
     for c, v in ref.items():
-        np.testing.assert_allclose(got[c], v, rtol=1e-5, atol=1e-5, err_msg=str(c))
+        np.testing.assert_allclose(got[c][:3], v[:3], rtol=1e-5, atol=1e-5, err_msg=str(c))   # lo, hits, visits
+        if v[1] > 0:
+            for d in (3, 4):
+                assert abs(got[c][d] / got[c][1] - v[d] / v[1]) <= _mean_bound(v[1], 0.1), (c, got[c], v)
 
 
 def test_maps_without_log_odds_count_the_same_to_the_bit():
-    """The particles' maps keep no log-odds (16 bytes a cell + the state byte): their counting model and mean
+    """The particles' maps keep no log-odds (8 bytes a cell + the state byte): their counting model and mean
     hit points equal those of a full map fed the same scans, bit for bit, no-return rays and all."""
     rng = np.random.default_rng(9)
     model = SensorModel(max_range=8.0, max_urange=6.0)
     full = GridSet(2, 0.1, tile_shift=3)
     lean = GridSet(2, 0.1, tile_shift=3, log_odds=False)
     assert full.log_odds and not lean.log_odds
-    assert (lean.tile_bytes, full.tile_bytes) == (64 * (16 + 1), 64 * (20 + 1))   # + the cell's state byte
+    assert (lean.tile_bytes, full.tile_bytes) == (64 * (8 + 1), 64 * (8 + 4 + 1))   # + the cell's state byte
     nb = 41
     angles = np.linspace(-2.0, 2.0, nb)
     for _ in range(8):
@@ -67,7 +83,7 @@ def test_maps_without_log_odds_count_the_same_to_the_bit():
     for k in range(2):
         i0, j0, i1, j1 = full.extent_cells(k)
         assert lean.extent_cells(k) == (i0, j0, i1, j1)
-        for ch in (HITS, VISITS, SX, SY):
+        for ch in (HITS, VISITS, MX, MY):
             a = full.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             b = lean.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             assert np.array_equal(a, b), ch
@@ -76,10 +92,10 @@ def test_maps_without_log_odds_count_the_same_to_the_bit():
 
 
 def _state_ref(hits, visits, occ_thr):
-    """The matcher's cell state, computed the slow way: hits / visits divided in float32 (the pool's type)."""
+    """The matcher's cell state, computed the slow way from the cell's counters."""
     if visits <= 0:
         return 0
-    r = float(np.float32(hits) / np.float32(visits))
+    r = float(hits) / float(visits)
     return 2 if r > occ_thr else 1 if r >= occ_thr else 0
 
 
@@ -109,6 +125,30 @@ def test_cell_states_follow_the_counters():
                     assert g.state[t, a, b] == want, (occ_thr, t, a, b)
                     seen.add(want)
         assert seen == {0, 1, 2} if occ_thr == 0.5 else seen >= {0, 2}
+
+
+def test_counters_halve_at_their_limit():
+    """A cell visited VISITS_MAX times has both counters halved at its next visit (their ratio kept to within
+    a count), so they never reach the mapper's mark bit; its state follows the halved counters."""
+    model = SensorModel(max_range=8.0, max_urange=6.0)
+    g = GridSet(1, 0.1, tile_shift=3, log_odds=False)
+    pose = np.array([[0.05, 0.05, 0.0]])   # one beam along row 0, from cell (0, 0) to its end in cell (10, 0)
+    beam = (np.array([1.0]), np.array([0.0]))
+    integrate_scan(g, [0], pose, np.zeros(3), *beam, model)
+
+    def cell(i):
+        t = g.tables[0, -g.toy, (i >> 3) - g.tox]
+        return g.pool[t, 0, i & 7], g.state[t, 0, i & 7:(i & 7) + 1]
+
+    free, hit = cell(5), cell(10)
+    free[0][VISITS], free[0][HITS] = VISITS_MAX, 4001
+    hit[0][VISITS], hit[0][HITS] = VISITS_MAX, VISITS_MAX - 5
+    integrate_scan(g, [0], pose, np.zeros(3), *beam, model)
+    free, hit = cell(5), cell(10)
+    assert (free[0][HITS], free[0][VISITS]) == (2001, VISITS_MAX // 2 + 1)
+    assert (hit[0][HITS], hit[0][VISITS]) == ((VISITS_MAX - 4) // 2 + 1, VISITS_MAX // 2 + 1)
+    for c, (h, v) in ((free, (2001, VISITS_MAX // 2 + 1)), (hit, ((VISITS_MAX - 4) // 2 + 1, VISITS_MAX // 2 + 1))):
+        assert c[1][0] == _state_ref(h, v, g.occ_thr)
 
 
 def test_logodds_algebra_matches_the_seeds_formula():

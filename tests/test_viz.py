@@ -146,7 +146,8 @@ def test_thumbnail_against_dense_map(sim_drift):
     from rbpf.grid import GridSet
     from rbpf.maps import thumbnail
     from rbpf.mapper import SensorModel, integrate_scan
-    from scanmatch.tiles import HITS, LO, VISITS
+    from rbpf.grid import LO
+    from scanmatch.tiles import HITS, VISITS
 
     grids = GridSet(1, 0.05)
     which = np.zeros(1, dtype=np.int64)
