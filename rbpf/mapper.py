@@ -235,8 +235,8 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
     _integrate(grids.pool, grids.lo, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
-               grids.tile_shift, grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ), float(model.l_free), float(model.l_0),
-               float(model.l_min), float(model.l_max), nbuf, STOP_LO)
+               grids.tile_shift, grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ),
+               float(model.l_free), float(model.l_0), float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 
 
 def probability(lo: np.ndarray) -> np.ndarray:

@@ -18,9 +18,8 @@ def fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx,
              patched):
     """One pass over the beams at robot pose (x, y, th): the score (:func:`scanmatch.score.score_pose`'s, to the
     bit; with ``patched``, cells from the patches ``occ``, ``mean``, ``org`` where they hold them, from the map
-    elsewhere) and
-    the rigid motion that best moves the end points onto their nearest mean hit points with the score's
-    weights, exp(-d^2 / (2 sigma^2)) (weighted least squares, solved exactly in 2-D).
+    elsewhere) and the rigid motion that best moves the end points onto their nearest mean hit points with the
+    score's weights, exp(-d^2 / (2 sigma^2)) (weighted least squares, solved exactly in 2-D).
 
     Returns (score, matched beams, x', y', th'): the robot moved by that motion."""
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
@@ -96,8 +95,8 @@ def fit_mode(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx,
     for _ in range(iterations):
         if abs(nt - th) < FIT_TOL_TH and math.hypot(nx - x, ny - y) < FIT_TOL_XY:
             break
-        s2, nf2, mx, my, mt = fit_pass(pool, st, table, tox, toy, shift, res, nx, ny, nt, mount, bx, by, fx, fy,
-                                       kernel, sigma, occ, mean, org, patched)
+        s2, _, mx, my, mt = fit_pass(pool, st, table, tox, toy, shift, res, nx, ny, nt, mount, bx, by, fx, fy,
+                                     kernel, sigma, occ, mean, org, patched)
         passes += 1
         if not s2 > cur:
             break

@@ -8,7 +8,7 @@ from scipy.optimize import least_squares
 
 from reference import matches_ref
 from scanmatch.optimize import fit_mode, fit_pass, hill_climb
-from scanmatch.score import read_patches, score_pose, used_beams
+from scanmatch.score import score_pose, used_beams
 from test_score import RES, _m, _map, _scan_at, _slot
 
 SIGMA = 0.05
