@@ -42,9 +42,8 @@ class Config:
     fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
                                         # a reweighted least-squares fit to the mode (0: GMapping's climb);
     fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
-                                        # (Intel 30 particles: 10 / 2 matching 2.1x faster, 0.0259 m; 10 / 3
-                                        # 1.5x, 0.0235 / 0.0246 / 0.0232 m over seeds 0-2 against the climb's
-                                        # 0.0222 / 0.0236 / 0.0236; fr079 0.0382 m against 0.0361: off by default)
+                                        # (Intel 30 particles, seeds 0-6: 10 / 2 matching 2.1x faster, 0.0253 m
+                                        # mean; 10 / 3 1.5x, 0.0245 m; the climb 0.0245 m: see README)
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
