@@ -103,7 +103,8 @@ def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
     for b in range(bx.shape[0]):
         ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
         if _in_one_tile(ie, je, di, dj, kernel, shift):
-            # most windows: one tile, looked up once
+            # most windows: one tile, looked up once (nearest() makes the same test, but calling it here for
+            # every beam, inlined or not, made score_pose 1.3-1.4x slower)
             t = tile_of(table, tox, toy, shift, ie, je)
             best = math.inf
             if t >= 0:
