@@ -128,21 +128,36 @@ def _make_writable(ref, free_stack, free_top, tables, which, out_x, out_y, count
 @njit(cache=True, parallel=True)
 def _fill_tiles(pool, lo, state, dst, src, nd, prior):
     """Tile dst[d] := a copy of tile src[d], or never observed where src[d] = -1 (the tiles in parallel: the
-    destinations were free, so none is a source)."""
+    destinations were free, so none is a source). Each tile is copied as flat runs of elements: assigning
+    whole 3-D tiles goes through numba's n-dimensional iterator, several times slower."""
     has_lo = lo.shape[0] > 0
+    cap = pool.shape[0]
+    ncell = state.shape[1] * state.shape[2]
+    fp = pool.reshape(cap, ncell * pool.shape[3])
+    fs = state.reshape(cap, ncell)
+    fl = lo.reshape(lo.shape[0], ncell)
     for d in prange(nd):
         new = dst[d]
         t = src[d]
+        a = fp[new]
+        a2 = fs[new]
         if t < 0:
-            pool[new] = 0
-            state[new] = 0
+            a[:] = 0
+            a2[:] = 0
             if has_lo:
-                lo[new] = prior
+                fl[new][:] = prior
         else:
-            pool[new] = pool[t]
-            state[new] = state[t]
+            b = fp[t]
+            b2 = fs[t]
+            for e in range(a.shape[0]):
+                a[e] = b[e]
+            for e in range(a2.shape[0]):
+                a2[e] = b2[e]
             if has_lo:
-                lo[new] = lo[t]
+                a3 = fl[new]
+                b3 = fl[t]
+                for e in range(a3.shape[0]):
+                    a3[e] = b3[e]
 
 
 class GridSet:
