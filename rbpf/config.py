@@ -67,6 +67,10 @@ class Config:
     llsamplestep: float = 0.01
     lasamplerange: float = 0.005
     lasamplestep: float = 0.005
+    proposalRematch: bool = False       # the proposal's grid: every beam's nearest mean hit point kept from the
+                                        # mode (one search a beam), or (true) found anew at each pose, as GMapping
+                                        # (27 a beam; Intel 30 particles, seeds 0-6: 0.0241 m mean kept, 0.0245 m
+                                        # anew, proposal 0.8 s against 5.4 s)
     # inverse sensor model (log-odds)
     lOcc: float = 0.85
     lFree: float = -0.4

@@ -34,7 +34,7 @@ from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.paths import PathTree
 from rbpf.resample import neff, normalized, systematic
 from scanmatch.optimize import hill_climb
-from scanmatch.score import PatchSlots, loglik_offsets, score_pose, used_beams
+from scanmatch.score import PatchSlots, loglik_offsets, loglik_offsets_paired, score_pose, used_beams
 
 NULL_LIKELIHOOD = -0.5
 CLIMB_GROUPS_PER_THREAD = 1   # particles' climbs run in this many interleaved groups per thread (prange hands
@@ -68,9 +68,11 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
 
 @njit(cache=True, parallel=True)
 def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, inc,
-             srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma):
+             srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma, rematch):
     """The improved proposal for every particle; ``inc`` (N, 3) is each particle's odometry increment in the
-    form of motion model ``mm`` (:mod:`rbpf.motion`)."""
+    form of motion model ``mm`` (:mod:`rbpf.motion`). With ``rematch``, each beam's nearest mean hit point is
+    found anew at every pose of the grid (GMapping); without, the pairs found at the mode are kept
+    (:func:`scanmatch.score.loglik_offsets_paired`: one search per beam instead of one per beam and pose)."""
     n = prev.shape[0]
     nk = offsets.shape[0]
     new = np.empty_like(prev)
@@ -89,8 +91,12 @@ def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, m
         if good:
             a = np.empty(nk)
             # the scan's log-likelihood at every pose of the grid (one pass over the beams)
-            loglik_offsets(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets,
-                           mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
+            if rematch:
+                loglik_offsets(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets,
+                               mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
+            else:
+                loglik_offsets_paired(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2],
+                                      offsets, mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
             for j in range(nk):
                 qx = mode[k, 0] + offsets[j, 0]
                 qy = mode[k, 1] + offsets[j, 1]
@@ -229,7 +235,7 @@ class ParticleFilter:
             new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,
                                       moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, inc,
                                       cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors, mount, bx, by, fx, fy,
-                                      cfg.kernelSize, cfg.sigma, cfg.lsigma)
+                                      cfg.kernelSize, cfg.sigma, cfg.lsigma, cfg.proposalRematch)
             t3 = time.perf_counter()
             tm["proposal"] += t3 - t2
             self.poses = new

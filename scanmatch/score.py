@@ -244,6 +244,63 @@ def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mou
 
 
 @njit(cache=True)
+def loglik_offsets_paired(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel,
+                          lsigma, null_lik, out):
+    """``out[j]`` = the log-likelihood of the scan at pose (x, y, th) + offsets[j], every beam kept paired with
+    the mean hit point it is nearest to at (x, y, th) itself (and a beam that finds none there finding none).
+
+    One nearest-cell search per beam, at (x, y, th) only, instead of one per beam and pose
+    (:func:`loglik_offsets`): with the pairs held, the sum of squared distances at any pose near (x, y, th) is
+    a closed form in a few sums over the beams. For the robot moved by (dx, dy) and turned by a, an end point
+    e (q = e - robot) goes to e + d + (R(a) - I) q, so its residual r = e - m (m its mean hit point) becomes
+    r + d + (cos a - 1) q + sin a q_perp, with q_perp = (-q_y, q_x), and
+
+        |r'|^2 = |r + d|^2 + (2 - 2 cos a) |q|^2 + 2 (cos a - 1) (r + d) . q + 2 sin a (r + d) . q_perp.
+
+    Within the proposal's grid (a centimetre, a few milliradians) few pairs would change; where one would,
+    this is the likelihood of the pairs the mode was found with, which is smooth in the pose."""
+    lx, ly, cl, sl = laser_frame(x, y, th, mount)
+    inv = 1.0 / res
+    m = (1 << shift) - 1
+    kl = 1.0 / lsigma
+    nf = 0
+    nn = 0
+    srx = sry = srr = sqq = srq = srp = sqx = sqy = 0.0
+    for b in range(bx.shape[0]):
+        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        best, mx, my = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+        if best < math.inf:
+            nf += 1
+            rx = ex - mx
+            ry = ey - my
+            qx = ex - x
+            qy = ey - y
+            srx += rx
+            sry += ry
+            srr += rx * rx + ry * ry
+            sqq += qx * qx + qy * qy
+            srq += rx * qx + ry * qy
+            srp += ry * qx - rx * qy
+            sqx += qx
+            sqy += qy
+        else:
+            nn += 1
+    base = nn * (null_lik / lsigma)
+    for j in range(offsets.shape[0]):
+        dx = offsets[j, 0]
+        dy = offsets[j, 1]
+        a = offsets[j, 2]
+        h = math.sin(0.5 * a)
+        cm1 = -2.0 * h * h          # cos a - 1, without the cancellation
+        sa = math.sin(a)
+        dq = dx * sqx + dy * sqy    # d . sum q
+        dp = dy * sqx - dx * sqy    # d . sum q_perp
+        s2 = (srr + 2.0 * (dx * srx + dy * sry) + nf * (dx * dx + dy * dy) - 2.0 * cm1 * sqq
+              + 2.0 * cm1 * (srq + dq) + 2.0 * sa * (srp + dp))
+        out[j] = base - s2 * kl
+
+
+@njit(cache=True)
 def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel):
     """(d^2, mx, my): the squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit
     point (mx, my) of an occupied cell in its window whose cell (di, dj) further on (toward the laser) is not

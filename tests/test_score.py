@@ -1,13 +1,16 @@
+import math
+
 import numpy as np
 import pytest
 
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.sim import raycast, world_segments
-from reference import integrate_ref, nearest_occupied_ref, score_ref
+from reference import integrate_ref, matches_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
 from scanmatch.optimize import hill_climb
-from scanmatch.score import loglik_offsets, patch_workspace, read_patches, score_pose, scores_patched, used_beams
+from scanmatch.score import (loglik_offsets, loglik_offsets_paired, patch_workspace, read_patches, score_pose,
+                             scores_patched, used_beams)
 
 MODEL = SensorModel(max_range=30.0, max_urange=29.0)
 RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
@@ -149,6 +152,47 @@ def test_used_beams_rules():
     np.testing.assert_allclose(bx, [1.0, 5.0])
     bx, *_ = used_beams(np.arange(1.0, 11.0), np.zeros(10), 30.0, 29.0, 2, 0.05)
     np.testing.assert_allclose(bx, [3.0, 6.0, 9.0])
+
+
+@pytest.mark.parametrize("spread", [1.0, 10.0])
+def test_loglik_offsets_paired_hold_the_pairs_of_the_mode(spread):
+    """The proposal's grid with the pairs held: at every pose of the grid, -sum |e - m|^2 / lsigma over the
+    beams the reference pairs at the centre pose (e at the grid pose, m the mean hit point found at the
+    centre), plus null_lik / lsigma for each beam unpaired there; at the centre itself, score_pose's
+    log-likelihood. The grid as the proposal has it, and 10 times as wide (the closed form is exact at any
+    offset, not only to first order)."""
+    from test_mapper import _dense_cells
+
+    from rbpf.config import Config
+    from rbpf.filter import proposal_offsets
+
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    cells = _dense_cells(g)
+    r, a = _scan_at((6.0, 2.5, 0.1))
+    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
+    offsets = proposal_offsets(Config()) * spread
+    mount = np.array([0.2, -0.1, 0.05])
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.03, 0.03, 0.02])
+        got = np.empty(offsets.shape[0])
+        loglik_offsets_paired(*_m(g), p[0], p[1], p[2], offsets, mount, bx, by, fx, fy, 1, 0.075, -0.5, got)
+        ms = matches_ref(cells, RES, p, mount, bx, by, fx, fy, 1, 0.1)
+        used = np.array([m is not None for m in ms])
+        assert used.sum() > 20 and (~used).sum() > 0
+        tgt = np.array([(m[2], m[3]) for m in ms if m is not None])
+        for j, o in enumerate(offsets):
+            x, y, t = p + o
+            lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
+            ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
+            lt = t + mount[2]
+            ex = lx + np.cos(lt) * bx[used] - np.sin(lt) * by[used]
+            ey = ly + np.sin(lt) * bx[used] + np.cos(lt) * by[used]
+            want = -((ex - tgt[:, 0]) ** 2 + (ey - tgt[:, 1]) ** 2).sum() / 0.075 + (~used).sum() * -0.5 / 0.075
+            assert got[j] == pytest.approx(want, rel=1e-9, abs=1e-9)
+        centre = int(np.flatnonzero((offsets == 0).all(axis=1))[0])
+        ll = score_pose(*_m(g), p[0], p[1], p[2], mount, bx, by, fx, fy, 1, 0.05, 0.075, -0.5)[1]
+        assert got[centre] == pytest.approx(ll, rel=1e-12, abs=1e-12)
 
 
 @pytest.mark.parametrize("spread", [1.0, 40.0])
