@@ -78,6 +78,8 @@ class Config:
     lMin: float = -2.0
     lMax: float = 3.5
     noHitStop: bool = True              # a no-return ray clears no log-odds past the first occupied cell
+    particleRays: float = math.inf      # the particles' maps: every ray traced whole (inf), or only the hits'
+                                        # rays, each from this far (m) before its end (0: the end cells alone)
     mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
     odomSource: str = "line"            # CARMEN: "line" (the laser lines' own odometry; "auto" = "line"),
                                         # "odom" (ODOM lines interpolated at each scan's time)
@@ -118,6 +120,7 @@ class Config:
             ("fitFrom", self.fitFrom >= 0, "must be >= 0"),
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("lMin", self.lMin < self.lMax, "must be below lMax"),
+            ("particleRays", self.particleRays >= 0, "must be >= 0 (inf: whole rays)"),
             ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
             ("matchGate", self.matchGate >= 0, "must be >= 0 (0: off)"),
             ("motionModel", self.motionModel in ("local", "pr"), "must be 'local' or 'pr'"),

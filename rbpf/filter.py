@@ -244,7 +244,8 @@ class ParticleFilter:
             tm["weights"] += time.perf_counter() - t3
             info = {"score": score, "matched": ok}
         t4 = time.perf_counter()
-        integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model)
+        integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model,
+                       cfg.particleRays)
         t5 = time.perf_counter()
         tm["mapping"] += t5 - t4
         self.nodes = self.tree.extend(self.nodes, self.poses, scan_index)

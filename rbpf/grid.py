@@ -47,8 +47,9 @@ def _release(tables, ref, free_stack, free_top):
 
 
 @njit(cache=True, parallel=True)
-def _foreign_tiles(ref, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y, inv_tile, out_x, out_y, counts):
-    """The tiles along the rays of each map ``which[q]`` (laser at (lx[q], ly[q]), beam ends ends_x/ends_y[q, b],
+def _foreign_tiles(ref, tables, which, tox, toy, tshift, starts_x, starts_y, ends_x, ends_y, inv_tile, out_x, out_y,
+                   counts):
+    """The tiles along the rays of each map ``which[q]`` (from starts_x/starts_y[q, b] to ends_x/ends_y[q, b],
     NaN = no ray) that are not its own yet (never observed, or shared), in ray order, a tile met again at once
     listed once: table indices into out_x/out_y[q, :counts[q]]; counts[q] = -1 when the row is too short. The
     maps in parallel: nothing is written but the lists."""
@@ -59,8 +60,6 @@ def _foreign_tiles(ref, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y,
         k = which[q]
         buf_i = np.empty(8192, dtype=np.int64)  # a ray crosses fewer tiles than this (4096 tiles = 6.5 km)
         buf_j = np.empty(8192, dtype=np.int64)
-        u0 = lx[q] * inv_tile
-        v0 = ly[q] * inv_tile
         c = 0
         px = -1
         py = -1
@@ -70,7 +69,8 @@ def _foreign_tiles(ref, tables, which, tox, toy, tshift, lx, ly, ends_x, ends_y,
             ex = ends_x[q, b]
             if ex != ex:
                 continue
-            n = ray_cells(u0, v0, ex * inv_tile, ends_y[q, b] * inv_tile, buf_i, buf_j)
+            n = ray_cells(starts_x[q, b] * inv_tile, starts_y[q, b] * inv_tile, ex * inv_tile, ends_y[q, b] * inv_tile,
+                          buf_i, buf_j)
             for r in range(n):
                 tx = buf_i[r] - tox
                 ty = buf_j[r] - toy
@@ -307,8 +307,9 @@ class GridSet:
         over and the final map is built on its own); sizes and ``peak_in_use`` stay readable."""
         self._empty(self.n_maps, 0, self.log_odds)
 
-    def make_writable(self, which, lx, ly, ends_x, ends_y) -> None:
-        """Private tiles for maps ``which`` along rays from (lx[q], ly[q]) to ends (NaN = no ray)."""
+    def make_writable(self, which, starts_x, starts_y, ends_x, ends_y) -> None:
+        """Private tiles for maps ``which`` along the rays from starts_x/starts_y[q, b] to ends_x/ends_y[q, b] (NaN
+        = no ray)."""
         which = np.ascontiguousarray(which, dtype=np.int64)
         inv_tile = 1.0 / (self.tile_size * self.resolution)
         n = which.shape[0]
@@ -317,8 +318,8 @@ class GridSet:
             if self._lists[0].shape[0] < n:
                 self._lists = tuple(np.empty((n, self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
             counts = np.empty(n, dtype=np.int64)
-            _foreign_tiles(self.ref, self.tables, which, self.tox, self.toy, self.tile_shift, lx, ly, ends_x, ends_y,
-                           inv_tile, self._lists[0], self._lists[1], counts)
+            _foreign_tiles(self.ref, self.tables, which, self.tox, self.toy, self.tile_shift, starts_x, starts_y, ends_x,
+                           ends_y, inv_tile, self._lists[0], self._lists[1], counts)
             if (counts < 0).any():
                 self._lists = tuple(np.empty((n, 2 * self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
                 continue

@@ -151,7 +151,7 @@ def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, lx, ly, ex, ey, hit, noret, l_occ,
+def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx, sy, ex, ey, hit, noret, l_occ,
                l_free, l_0, l_min, l_max, nbuf, stop_lo):
     m = (1 << shift) - 1
     inv = 1.0 / res
@@ -173,7 +173,7 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, lx
             if x1 != x1:
                 continue
             y1 = ey[q, b]
-            n = ray_cells(lx[q] * inv, ly[q] * inv, x1 * inv, y1 * inv, bi, bj)
+            n = ray_cells(sx[q, b] * inv, sy[q, b] * inv, x1 * inv, y1 * inv, bi, bj)
             last = n - 1 if hit[b] else n
             blocked = False
             for c in range(last):
@@ -211,9 +211,16 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, lx
                                                          np.float64(pool[t, j & m, i & m, VISITS]), occ_thr)
 
 
-def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorModel) -> None:
+def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorModel,
+                   ray_back: float = math.inf) -> None:
     """Integrate one scan into maps ``which`` of ``grids`` (a GridSet), the robot at ``poses[q]`` for map
-    ``which[q]``. One call does all maps: copies shared tiles first, then writes in parallel."""
+    ``which[q]``. One call does all maps: copies shared tiles first, then writes in parallel.
+
+    ``ray_back`` finite: only the hits' rays, each traced from ``ray_back`` metres before its end (from the
+    laser where it is shorter; 0: the end cell alone, as GMapping's particles have it, their node turning the
+    matcher's map generation off). The scan matcher reads cells only around end points, where the hits' last
+    few cells hold the counts that matter, for a fraction of the cells of whole rays (Intel: about 28000
+    cells a scan)."""
     which = np.ascontiguousarray(which, dtype=np.int64)
     poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
     if poses.shape[0] != which.shape[0]:
@@ -230,12 +237,25 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     xs = np.concatenate([lx, fx])
     ys = np.concatenate([ly, fy])
     grids.ensure_bounds(xs.min(), ys.min(), xs.max(), ys.max())
-    grids.make_writable(which, lx, ly, ex, ey)
+    nb = ex.shape[1]
+    if math.isinf(ray_back):
+        sx = np.repeat(lx[:, None], nb, axis=1)
+        sy = np.repeat(ly[:, None], nb, axis=1)
+    else:
+        ex[:, ~hit] = np.nan
+        ey[:, ~hit] = np.nan
+        dx = ex - lx[:, None]
+        dy = ey - ly[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.maximum(0.0, 1.0 - float(ray_back) / np.hypot(dx, dy))
+        sx = lx[:, None] + f * dx
+        sy = ly[:, None] + f * dy
+    grids.make_writable(which, sx, sy, ex, ey)
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
     _integrate(grids.pool, grids.lo, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
-               grids.tile_shift, grids.resolution, lx, ly, ex, ey, hit, noret, float(model.l_occ),
+               grids.tile_shift, grids.resolution, sx, sy, ex, ey, hit, noret, float(model.l_occ),
                float(model.l_free), float(model.l_0), float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 
 

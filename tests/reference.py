@@ -35,11 +35,12 @@ def logodds_update_ref(l_prev, hit, l_occ, l_free, l_0, l_min, l_max):
     return min(max(l_prev + inv - l_0, l_min), l_max)
 
 
-def integrate_ref(cells, pose, mount, ranges, angles, res, model):
+def integrate_ref(cells, pose, mount, ranges, angles, res, model, ray_back=math.inf):
     """Integrate one scan into ``cells`` (a dict (i, j) -> [lo, hits, visits, sx, sy]) beam by beam; the end
     cells of the scan's hits are not cleared by its other beams; with ``model.no_hit_stop`` a no-return ray
     (r >= max_range) changes no log-odds from the first such cell on, or from a cell already occupied
-    (p >= 0.65); it still counts its visits."""
+    (p >= 0.65); it still counts its visits. ``ray_back`` finite: the hits alone, each ray from that far
+    before its end (from the laser where the ray is shorter)."""
     x, y, t = pose
     lx = x + math.cos(t) * mount[0] - math.sin(t) * mount[1]
     ly = y + math.sin(t) * mount[0] + math.cos(t) * mount[1]
@@ -53,7 +54,14 @@ def integrate_ref(cells, pose, mount, ranges, angles, res, model):
         length = r if hit else model.max_urange
         ex = lx + length * math.cos(lt + a)
         ey = ly + length * math.sin(lt + a)
-        rays.append((hit, r >= model.max_range, ex, ey, ray_cells_ref(lx / res, ly / res, ex / res, ey / res)))
+        sx, sy = lx, ly
+        if not math.isinf(ray_back):
+            if not hit:
+                continue
+            if ray_back < length:
+                sx = ex - ray_back * math.cos(lt + a)
+                sy = ey - ray_back * math.sin(lt + a)
+        rays.append((hit, r >= model.max_range, ex, ey, ray_cells_ref(sx / res, sy / res, ex / res, ey / res)))
     hit_cells = {path[-1] for hit, _, _, _, path in rays if hit}
     for hit, noret, ex, ey, path in rays:
         free = path[:-1] if hit else path

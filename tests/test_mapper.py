@@ -36,8 +36,11 @@ def _mean_bound(hits, res):
     return (hits + 1) / 4.0 / QSCALE * res + 1e-12
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_integrate_matches_reference(seed):
+@pytest.mark.parametrize("seed,ray_back", [(0, math.inf), (1, math.inf), (2, math.inf), (3, math.inf),
+                                           (4, 0.0), (5, 0.35), (6, 1.0)])
+def test_integrate_matches_reference(seed, ray_back):
+    """Whole rays, and (the particles' maps with ``particleRays``) the hits alone, each traced back from its
+    end cell by ray_back metres."""
     rng = np.random.default_rng(seed)
     model = SensorModel(l_occ=0.9, l_free=-0.45, l_0=0.1, l_min=-1.5, l_max=2.5, max_range=8.0, max_urange=6.0)
     g = GridSet(1, 0.1, tile_shift=3, prior=model.l_0)
@@ -52,10 +55,10 @@ def test_integrate_matches_reference(seed):
         ranges[rng.random(nb) < 0.05] = np.inf
         ranges[rng.random(nb) < 0.05] = 0.0
         ranges[rng.random(nb) < 0.05] = -1.0
-        integrate_scan(g, [0], pose[None], mount, ranges, angles, model)
-        integrate_ref(ref, pose, mount, ranges.astype(np.float64), angles, 0.1, model)
+        integrate_scan(g, [0], pose[None], mount, ranges, angles, model, ray_back)
+        integrate_ref(ref, pose, mount, ranges.astype(np.float64), angles, 0.1, model, ray_back)
     got = _dense_cells(g)
-    assert set(got) == set(ref)
+    assert set(got) == set(ref) and len(ref) > 50
     for c, v in ref.items():
         np.testing.assert_allclose(got[c][:3], v[:3], rtol=1e-5, atol=1e-5, err_msg=str(c))   # lo, hits, visits
         if v[1] > 0:
