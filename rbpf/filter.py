@@ -6,11 +6,13 @@ One update (Grisetti, Stachniss, Burgard 2007):
 2. match: from that sample, the hill climb finds the mode of the scan score on the particle's own map;
 3. improved proposal: when the mode's score exceeds ``minimumScore``, the poses on a small grid around the
    mode (``llsamplerange/llsamplestep``, ``lasamplerange/lasamplestep``) are weighted by likelihood x motion
-   prior; the Gaussian fitted to them is sampled for the new pose, and the log weight grows by the log of
-   their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or, with
+   prior (the likelihood with each beam's nearest mean hit point held as found at the mode, unless
+   ``proposalRematch``); the Gaussian fitted to them is sampled for the new pose, and the log weight grows by
+   the log of their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or, with
    ``matchGate`` > 0, a mode more than that many standard deviations of the motion model from the odometry
    prediction) keeps the motion sample, weighted by its likelihood;
-4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles);
+4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles; with
+   ``particleRays`` finite, only the hits' rays, each over its last ``particleRays`` metres);
 5. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
    (GMapping divides by ogain N, which flattens the weights N-fold: at 300 particles Intel resampled 175
    times instead of 614 and the filter diverged, 8.5 m); systematic
