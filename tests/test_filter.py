@@ -35,12 +35,16 @@ def test_filter_beats_drifting_odometry(sim_drift, run_drift):
     assert est["rot_mean"] < 0.1 * odo["rot_mean"]
 
 
-def test_filter_with_the_fit_beats_drifting_odometry(sim_drift, run_drift, tmp_path):
-    """``--fitIterations``: the climb's last rounds replaced by the fit, the same bounds on the simulated loop
-    (and a different trajectory: the option is in use)."""
-    out = tmp_path / "fit"
+@pytest.mark.parametrize("options", [["--fitIterations", "10"], ["--particleRays", "0.5"],
+                                     ["--proposalRematch", "true"]])
+def test_filter_options_beat_drifting_odometry(sim_drift, run_drift, tmp_path, options):
+    """The options off the defaults hold the same bounds on the simulated loop (each gives another trajectory:
+    it is in use): ``--fitIterations`` (the climb's last rounds replaced by the fit), ``--particleRays`` (the
+    particles' maps trace only the hits' last half metre: smaller maps), ``--proposalRematch`` (GMapping's
+    proposal, every beam matched anew at each pose of the grid)."""
+    out = tmp_path / "opt"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
-                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--fitIterations", "10"]) == 0
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", *options]) == 0
     odo = _odometry_error(sim_drift)
     est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
     assert est["coverage"] == 1.0
@@ -48,6 +52,9 @@ def test_filter_with_the_fit_beats_drifting_odometry(sim_drift, run_drift, tmp_p
     assert est["trans_mean"] < 2 * 0.05
     assert est["rot_mean"] < 0.1 * odo["rot_mean"]
     assert not filecmp.cmp(out / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
+    if options[0] == "--particleRays":
+        maps = [json.loads((d / "metrics.json").read_text())["maps_mb_peak"] for d in (out, run_drift)]
+        assert maps[0] < 0.6 * maps[1], maps
 
 
 def test_outputs(sim_drift, run_drift):
