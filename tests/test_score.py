@@ -154,6 +154,18 @@ def test_used_beams_rules():
     np.testing.assert_allclose(bx, [3.0, 6.0, 9.0])
 
 
+def _proposal_scene(spread):
+    """A map of three scans, the beams of a scan between them, the proposal's grid of offsets times
+    ``spread`` and an off-centre laser mount."""
+    from rbpf.config import Config
+    from rbpf.filter import proposal_offsets
+
+    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    r, a = _scan_at((6.0, 2.5, 0.1))
+    return (g, used_beams(r, a, 30.0, 29.0, 0, RES), proposal_offsets(Config()) * spread,
+            np.array([0.2, -0.1, 0.05]))
+
+
 @pytest.mark.parametrize("spread", [1.0, 10.0])
 def test_loglik_offsets_paired_hold_the_pairs_of_the_mode(spread):
     """The proposal's grid with the pairs held: at every pose of the grid, -sum |e - m|^2 / lsigma over the
@@ -163,15 +175,8 @@ def test_loglik_offsets_paired_hold_the_pairs_of_the_mode(spread):
     offset, not only to first order)."""
     from test_mapper import _dense_cells
 
-    from rbpf.config import Config
-    from rbpf.filter import proposal_offsets
-
-    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g, (bx, by, fx, fy), offsets, mount = _proposal_scene(spread)
     cells = _dense_cells(g)
-    r, a = _scan_at((6.0, 2.5, 0.1))
-    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
-    offsets = proposal_offsets(Config()) * spread
-    mount = np.array([0.2, -0.1, 0.05])
     rng = np.random.default_rng(7)
     for _ in range(6):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.03, 0.03, 0.02])
@@ -200,14 +205,7 @@ def test_loglik_offsets_equal_score_pose_to_the_bit(spread):
     """The proposal's grid of poses evaluated at once gives score_pose's log-likelihood at each pose, bit for
     bit: the proposal's own grid (spread 1: the patch path) and one 40 times as wide (beams whose end points
     leave the patch take the pose-by-pose path)."""
-    from rbpf.config import Config
-    from rbpf.filter import proposal_offsets
-
-    g, _ = _map([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
-    r, a = _scan_at((6.0, 2.5, 0.1))
-    bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
-    offsets = proposal_offsets(Config()) * spread
-    mount = np.array([0.2, -0.1, 0.05])
+    g, (bx, by, fx, fy), offsets, mount = _proposal_scene(spread)
     rng = np.random.default_rng(5)
     for _ in range(10):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
