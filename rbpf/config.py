@@ -42,8 +42,8 @@ class Config:
     fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
                                         # a reweighted least-squares fit to the mode (0: GMapping's climb);
     fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
-                                        # (Intel 30 particles, seeds 0-6: 10 / 2 matching 2.1x faster, 0.0253 m
-                                        # mean; 10 / 3 1.5x, 0.0245 m; the climb 0.0245 m: see README)
+                                        # (Intel 30 particles, seeds 0-6, proposal pairs held: 10 / 2 matching
+                                        # about 2x faster, 0.0248 m mean; the climb 0.0241 m: see README)
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
