@@ -24,25 +24,6 @@ def resolve_log(log) -> str:
     return os.fspath(log) if log else sample_log_path()
 
 
-MMAP_THRESHOLD = 128 << 10   # bytes: glibc's default before it adapts
-
-
-def map_large_blocks() -> bool:
-    """glibc: serve every allocation of MMAP_THRESHOLD bytes or more by a mapping of its own, handed back to
-    the system when freed, from now on. By default glibc raises that threshold when such a block is freed (up
-    to 32 MB), and after the first pool growth the filter's per-update arrays (0.4 MB each at 300 particles)
-    come from the heap and fragment it: Intel, 300 particles, the many-particles options, 373 / 374 MB peak
-    against 390 / 405 MB. Returns whether it was set (False off glibc)."""
-    import ctypes
-
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError, TypeError):
-        return False
-    m_mmap_threshold = -3
-    return bool(mallopt(m_mmap_threshold, MMAP_THRESHOLD))
-
-
 def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Config:
     """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry alone
     and the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise. ``fused`` keeps the
@@ -514,7 +495,6 @@ class RunJob:
 
         ensure_dir(self.out_dir)
         t0 = time.perf_counter()
-        map_large_blocks()
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines)
         try:
             state = self._filter()
