@@ -38,7 +38,8 @@ class Config:
     iterations: int = 5                 # step halvings
     coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
                                         # (3: matching 25 % faster, Intel the same over 3 seeds, but fr079
-                                        # seed 0 misaligned a stretch, 0.395 m: off by default)
+                                        # seed 0 misaligned a stretch, 0.395 m: off by default; with the fit
+                                        # at 300 particles fr079 held, see README "Many particles")
     fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
                                         # a reweighted least-squares fit to the mode (0: GMapping's climb);
     fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
