@@ -176,10 +176,17 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx
             n = ray_cells(sx[q, b] * inv, sy[q, b] * inv, x1 * inv, y1 * inv, bi, bj)
             last = n - 1 if hit[b] else n
             blocked = False
+            ptx = pty = -1   # the tile of the cell before: a ray stays in one tile for many cells
+            t = -1
             for c in range(last):
                 i = bi[c]
                 j = bj[c]
-                t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
+                tx = (i >> shift) - tox
+                ty = (j >> shift) - toy
+                if tx != ptx or ty != pty:
+                    t = tables[k, ty, tx]
+                    ptx = tx
+                    pty = ty
                 if pool[t, j & m, i & m, VISITS] & MARK:
                     blocked = blocked or noret[b]
                     continue
