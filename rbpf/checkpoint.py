@@ -13,8 +13,9 @@ from rbpf.errors import InputError
 from rbpf.outputs import atomic_open
 
 NAME = "checkpoint.npz"
-VERSION = 4   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states;
-              # 4: uint16 cells (hits, visits, mean hit offsets), log-odds beside them
+VERSION = 5   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states;
+              # 4: uint16 cells (hits, visits, mean hit offsets), log-odds beside them;
+              # 5: the mean hit offsets one byte each, in one uint16 channel
 
 
 def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) -> str:

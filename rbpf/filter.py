@@ -168,7 +168,7 @@ class ParticleFilter:
         self.rng = rng
         n = cfg.particles
         # the particles' maps keep no log-odds: the filter reads only the counting model and the mean hit
-        # points (9 bytes a cell instead of 13, with the cell state byte); the final map is re-integrated
+        # points (7 bytes a cell instead of 11, with the cell state byte); the final map is re-integrated
         self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
                              occ_thr=cfg.fullnessThreshold)
         self.poses = np.zeros((n, 3))

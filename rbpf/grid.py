@@ -16,11 +16,11 @@ import numpy as np
 from numba import njit, prange
 
 from rbpf.raycast import ray_cells
-from scanmatch.tiles import HITS, MX, MY, NCH, VISITS, empty_log_odds, empty_pool, empty_state
+from scanmatch.tiles import HITS, MXY, NCH, VISITS, empty_log_odds, empty_pool, empty_state
 
 LO = -1   # GridSet.window's channel for the log-odds (kept beside the pool, not in it)
 
-__all__ = ["GridSet", "LO", "HITS", "VISITS", "MX", "MY", "NCH"]
+__all__ = ["GridSet", "LO", "HITS", "VISITS", "MXY", "NCH"]
 
 
 @njit(cache=True)
@@ -166,8 +166,8 @@ class GridSet:
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
     prior        log-odds of a cell never observed (l_0)
-    log_odds     whether the cells keep log-odds (``lo``, float32 beside the pool); without them, 9 bytes a cell
-                 instead of 13 (the pool's 8 and the state's 1): the counting model and mean hit points, all the
+    log_odds     whether the cells keep log-odds (``lo``, float32 beside the pool); without them, 7 bytes a cell
+                 instead of 11 (the pool's 6 and the state's 1): the counting model and mean hit points, all the
                  scan matcher reads
     occ_thr      the hits / visits above which a cell is occupied for the scan matcher: ``state`` (one byte a
                  cell, the pool's tile ids) holds each cell's :func:`scanmatch.tiles.occupancy_state` for it
@@ -347,7 +347,7 @@ class GridSet:
 
     def window(self, k: int, i0: int, j0: int, width: int, height: int, channel: int = LO,
                fill: float = 0.0) -> np.ndarray:
-        """Dense float32 copy of one channel of map k (HITS, VISITS, MX, MY of the pool, or LO, the log-odds) for
+        """Dense float32 copy of one channel of map k (HITS, VISITS, MXY of the pool, or LO, the log-odds) for
         cells [i0, i0+width) x [j0, j0+height); row 0 = lowest y. Cells in tiles never observed get ``fill``."""
         out = np.full((height, width), fill, dtype=np.float32)
         if channel == LO:

@@ -33,7 +33,7 @@ from numba import njit, prange
 
 from rbpf.outputs import OCCUPIED_THRESH
 from rbpf.raycast import max_cells, ray_cells
-from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS, VISITS_MAX, occupancy_state
+from scanmatch.tiles import HITS, MXY, QSCALE, VISITS, VISITS_MAX, occupancy_state, pack_xy
 
 
 # no-return rays stop at cells the map files call occupied
@@ -122,15 +122,15 @@ def _observe(pool, lo, t, a, b, dl, l_min, l_max, has_lo):
 @njit(cache=True, inline="always")
 def _hit(pool, t, a, b, ox, oy, res):
     """One more hit of cell (a, b) of tile t at offset (ox, oy) metres from its lower-left corner: the running
-    mean of the hit offsets (MX, MY, in 1/QSCALE of a cell, rounded) takes it in."""
+    mean of the hit offsets (MXY, in 1/QSCALE of a cell, rounded) takes it in."""
     h = pool[t, a, b, HITS] + 1
     pool[t, a, b, HITS] = h
-    qx = min(max(ox / res * QSCALE, 0.0), QSCALE - 1.0)
-    qy = min(max(oy / res * QSCALE, 0.0), QSCALE - 1.0)
-    mx = np.float64(pool[t, a, b, MX])
-    my = np.float64(pool[t, a, b, MY])
-    pool[t, a, b, MX] = np.uint16(math.floor(mx + (qx - mx) / h + 0.5))
-    pool[t, a, b, MY] = np.uint16(math.floor(my + (qy - my) / h + 0.5))
+    qx = min(max(ox / res * QSCALE, 0.0), QSCALE)
+    qy = min(max(oy / res * QSCALE, 0.0), QSCALE)
+    v = pool[t, a, b, MXY]
+    mx = np.float64(v >> 8)
+    my = np.float64(v & 255)
+    pool[t, a, b, MXY] = pack_xy(int(math.floor(mx + (qx - mx) / h + 0.5)), int(math.floor(my + (qy - my) / h + 0.5)))
 
 
 @njit(cache=True, inline="always")

@@ -8,10 +8,11 @@ entry -1 means "never observed". Table entry ``[ty, tx]`` holds the cells with g
 by moving the table's origin ``(tox, toy)`` (in tiles).
 
 Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters (at most VISITS_MAX: a cell
-visited more often has both halved, which keeps their ratio), ``MX``/``MY`` the mean hit point's offset from
-the cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), so the mean hit point is
-``((i + MX / QSCALE) * res, (j + MY / QSCALE) * res)`` (:func:`mean_point`). 8 bytes a cell instead of the
-16 of float32 counters and sums. The log-odds of occupancy, which the scan matcher never reads, live beside
+visited more often has both halved, which keeps their ratio), ``MXY`` the mean hit point's offset from the
+cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), x in the high byte and y in the low
+one, so the mean hit point is ``((i + (MXY >> 8) / QSCALE) * res, (j + (MXY & 255) / QSCALE) * res)``
+(:func:`mean_xy`; 1/255 of a 5 cm cell is 0.2 mm, a twentieth of the 4 mm that GMapping's float sums keep
+for a cell hit 10^5 times). 6 bytes a cell instead of the 16 of float32 counters and sums. The log-odds of occupancy, which the scan matcher never reads, live beside
 the pool in a float32 array ``(M, T, T)`` for the maps that keep them (``(0, T, T)`` for those that do not).
 
 Beside the pool, the matcher's occupancy state of every cell, a uint8 array ``(M, T, T)`` with the pool's tile
@@ -22,16 +23,22 @@ cells against it instead of dividing hits by visits for every cell it looks at.
 import numpy as np
 from numba import njit
 
-HITS, VISITS, MX, MY = 0, 1, 2, 3
-NCH = 4
-QSCALE = 65536.0        # MX, MY: 1/QSCALE of a cell (0.76 um at 5 cm)
+HITS, VISITS, MXY = 0, 1, 2
+NCH = 3
+QSCALE = 255.0          # MXY: each offset in 1/QSCALE of a cell, 0 to QSCALE in one byte (0.2 mm at 5 cm)
 VISITS_MAX = 32767      # the top bit of VISITS is the mapper's mark (see rbpf.mapper)
 
 
 @njit(cache=True, inline="always")
-def mean_point(i, q, res):
-    """World coordinate of a cell's mean hit point along one axis: cell index i, its offset channel q."""
-    return (i + q * (1.0 / QSCALE)) * res
+def mean_xy(i, j, v, res):
+    """World coordinates (x, y) of the mean hit point of cell (i, j), its MXY channel v."""
+    return (i + (v >> 8) * (1.0 / QSCALE)) * res, (j + (v & 255) * (1.0 / QSCALE)) * res
+
+
+@njit(cache=True, inline="always")
+def pack_xy(qx, qy):
+    """MXY of offsets qx, qy in 1/QSCALE of a cell (integers in [0, QSCALE])."""
+    return np.uint16((qx << 8) | qy)
 
 
 @njit(cache=True, inline="always")

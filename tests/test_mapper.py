@@ -7,7 +7,7 @@ from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
 from rbpf.grid import LO
-from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS, VISITS_MAX
+from scanmatch.tiles import HITS, MXY, QSCALE, VISITS, VISITS_MAX
 
 
 def _dense_cells(g, k=0):
@@ -25,8 +25,8 @@ def _dense_cells(g, k=0):
                     lo = float(g.lo[tid, a, b]) if g.log_odds else math.nan
                     h = float(v[HITS])
                     out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [
-                        lo, h, float(v[VISITS]), h * float(v[MX]) / QSCALE * g.resolution,
-                        h * float(v[MY]) / QSCALE * g.resolution]
+                        lo, h, float(v[VISITS]), h * float(v[MXY] >> 8) / QSCALE * g.resolution,
+                        h * float(v[MXY] & 255) / QSCALE * g.resolution]
     return out
 
 
@@ -67,14 +67,14 @@ def test_integrate_matches_reference(seed, ray_back):
 
 
 def test_maps_without_log_odds_count_the_same_to_the_bit():
-    """The particles' maps keep no log-odds (8 bytes a cell + the state byte): their counting model and mean
+    """The particles' maps keep no log-odds (6 bytes a cell + the state byte): their counting model and mean
     hit points equal those of a full map fed the same scans, bit for bit, no-return rays and all."""
     rng = np.random.default_rng(9)
     model = SensorModel(max_range=8.0, max_urange=6.0)
     full = GridSet(2, 0.1, tile_shift=3)
     lean = GridSet(2, 0.1, tile_shift=3, log_odds=False)
     assert full.log_odds and not lean.log_odds
-    assert (lean.tile_bytes, full.tile_bytes) == (64 * (8 + 1), 64 * (8 + 4 + 1))   # + the cell's state byte
+    assert (lean.tile_bytes, full.tile_bytes) == (64 * (6 + 1), 64 * (6 + 4 + 1))   # + the cell's state byte
     nb = 41
     angles = np.linspace(-2.0, 2.0, nb)
     for _ in range(8):
@@ -86,7 +86,7 @@ def test_maps_without_log_odds_count_the_same_to_the_bit():
     for k in range(2):
         i0, j0, i1, j1 = full.extent_cells(k)
         assert lean.extent_cells(k) == (i0, j0, i1, j1)
-        for ch in (HITS, VISITS, MX, MY):
+        for ch in (HITS, VISITS, MXY):
             a = full.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             b = lean.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             assert np.array_equal(a, b), ch
