@@ -15,12 +15,15 @@ One update (Grisetti, Stachniss, Burgard 2007):
    the log of their mean (the proposal's normaliser). A failed match (score at or below ``minimumScore``, or, with
    ``matchGate`` > 0, a mode more than that many standard deviations of the motion model from the odometry
    prediction) keeps the motion sample, weighted by its likelihood;
-4. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles; with
-   ``particleRays`` finite, only the hits' rays, each over its last ``particleRays`` metres);
-5. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
+4. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
    (GMapping divides by ogain N, which flattens the weights N-fold: at 300 particles Intel resampled 175
    times instead of 614 and the filter diverged, 8.5 m); systematic
-   resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights.
+   resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights;
+5. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles; with
+   ``particleRays`` finite, only the hits' rays, each over its last ``particleRays`` metres); after a
+   resampling, once per parent drawn, its copies sharing the result (the maps of integrating first and
+   copying after, without the tiles of the particles not drawn: Intel at 300 particles, 5 % fewer tiles at
+   the peak).
 The best particle is the one with the highest accumulated log weight.
 """
 
@@ -249,16 +252,16 @@ class ParticleFilter:
             self.acc += dlogw
             tm["weights"] += time.perf_counter() - t3
             info = {"score": score, "matched": ok}
-        t4 = time.perf_counter()
-        integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model,
-                       cfg.particleRays)
-        t5 = time.perf_counter()
-        tm["mapping"] += t5 - t4
         self.nodes = self.tree.extend(self.nodes, self.poses, scan_index)
         w = normalized(self.logw, 1.0 / (cfg.ogain * TEMPER_PARTICLES))
         ne = neff(w)
-        resampled = False
-        if self.last_odom is not None and ne < cfg.resampleThreshold * self.n:
+        resampled = self.last_odom is not None and ne < cfg.resampleThreshold * self.n
+        t4 = time.perf_counter()
+        if resampled:
+            # resampling first, as GMapping does: the scan is integrated once per parent drawn (its copies have
+            # one pose and one map, so the same result), into its first copy, which the others then share;
+            # the same maps as integrating every particle before the copies are made, without the tiles and
+            # time of the particles not drawn
             idx = systematic(w, self.rng)
             self.grids.fork(idx)
             self.poses = self.poses[idx]
@@ -266,7 +269,17 @@ class ParticleFilter:
             self.acc = self.acc[idx]
             self.logw = np.zeros(self.n)
             self.resamplings += 1
-            resampled = True
+            _, first, inv = np.unique(idx, return_index=True, return_inverse=True)
+            tm["resampling"] += time.perf_counter() - t4
+            t4 = time.perf_counter()
+            integrate_scan(self.grids, first, self.poses[first], mount, scan.ranges, scan.angles, self.model,
+                           cfg.particleRays)
+            self.grids.adopt(first[inv])
+        else:
+            integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model,
+                           cfg.particleRays)
+        t5 = time.perf_counter()
+        tm["mapping"] += t5 - t4
         if self.tree.size > self._prune_at:
             self.nodes = self.tree.prune(self.nodes)
             # the live paths alone outgrow any fixed bound (a long log's common trunk): prune again when the

@@ -46,6 +46,48 @@ def _release(tables, ref, free_stack, free_top):
                         free_top[0] += 1
 
 
+@njit(cache=True, inline="always")
+def _copy_row(tables, ref, free_stack, free_top, s, k):
+    """Map k := map s, entry by entry where they differ: the tile map k held there released (to the free list
+    when no map holds it any more), map s's shared."""
+    for ty in range(tables.shape[1]):
+        for tx in range(tables.shape[2]):
+            a = tables[k, ty, tx]
+            b = tables[s, ty, tx]
+            if a == b:
+                continue
+            if b >= 0:
+                ref[b] += 1
+            if a >= 0:
+                ref[a] -= 1
+                if ref[a] == 0:
+                    free_stack[free_top[0]] = a
+                    free_top[0] += 1
+            tables[k, ty, tx] = b
+
+
+@njit(cache=True)
+def _fork_sorted(tables, ref, free_stack, free_top, parents):
+    """Map k := map parents[k] for every k, in place, for parents in increasing order (systematic resampling's):
+    first the maps whose parent comes after them, in increasing order, then those whose parent comes before
+    them, in decreasing order. With sorted parents, each map is read by all its copies before it is written."""
+    n = tables.shape[0]
+    for k in range(n):
+        if parents[k] > k:
+            _copy_row(tables, ref, free_stack, free_top, parents[k], k)
+    for k in range(n - 1, -1, -1):
+        if parents[k] < k:
+            _copy_row(tables, ref, free_stack, free_top, parents[k], k)
+
+
+@njit(cache=True)
+def _adopt(tables, ref, free_stack, free_top, of):
+    """Map k := map of[k] (of[of[k]] = of[k]: the sources are not written)."""
+    for k in range(tables.shape[0]):
+        if of[k] != k:
+            _copy_row(tables, ref, free_stack, free_top, of[k], k)
+
+
 @njit(cache=True, parallel=True)
 def _foreign_tiles(ref, tables, which, tox, toy, tshift, starts_x, starts_y, ends_x, ends_y, inv_tile, out_x, out_y,
                    counts):
@@ -291,11 +333,26 @@ class GridSet:
     # ---- copy on write -------------------------------------------------------------------------------
     def fork(self, parents) -> None:
         """Replace the maps by copies of maps ``parents`` (resampling): every tile shared, none copied."""
-        parents = np.asarray(parents, dtype=np.int64)
+        parents = np.ascontiguousarray(parents, dtype=np.int64)
+        if parents.shape == (self.n_maps,) and parents.size and parents.min() >= 0 and parents.max() < self.n_maps \
+                and (parents[1:] >= parents[:-1]).all():
+            # resampling's case: in place, without a second set of tables (at 300 particles on Intel with
+            # 16-cell tiles, 12 MB more at the moment the tiles in use are at their most)
+            _fork_sorted(self.tables, self.ref, self.free_stack, self.free_top, parents)
+            return
         new = self.tables[parents]
         _share(new, self.ref)
         _release(self.tables, self.ref, self.free_stack, self.free_top)
         self.tables = new
+
+    def adopt(self, of) -> None:
+        """Map k becomes a copy of map ``of[k]`` (a map that is its own source, ``of[of[k]] == of[k]``), sharing
+        its tiles: after resampling, the copies of one parent take the map the parent's first copy has just
+        updated, in O(tiles that differ)."""
+        of = np.ascontiguousarray(of, dtype=np.int64)
+        if of.shape != (self.n_maps,) or (of < 0).any() or (of >= self.n_maps).any() or (of[of] != of).any():
+            raise ValueError("adopt: of[k] must be a map index whose own source is itself")
+        _adopt(self.tables, self.ref, self.free_stack, self.free_top, of)
 
     def release(self) -> None:
         """Drop every map (tile counts return to zero)."""

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
@@ -101,3 +102,75 @@ def test_discard_hands_the_pool_back_and_the_set_stays_usable():
     for s in (g, fresh):
         integrate_scan(s, [1], np.array([[0.2, 0.1, 0.3]]), np.zeros(3), r, a, MODEL)
     np.testing.assert_array_equal(g.window(1, -60, -60, 120, 120), fresh.window(1, -60, -60, 120, 120))
+
+
+def _counts_from_tables(g):
+    ref = np.zeros(g.capacity, dtype=np.int64)
+    t = g.tables[g.tables >= 0]
+    np.add.at(ref, t, 1)
+    return ref
+
+
+def _maps(g):
+    return [g.window(k, -80, -80, 160, 160, channel=c) for k in range(g.n_maps) for c in (0, 1, 2)]
+
+
+def test_integrating_once_per_parent_then_adopting_equals_integrating_every_copy():
+    """The filter's resampling order: copies of one parent (one pose, one map) integrate the scan once, into
+    the first copy, and the others adopt its map; the maps must equal those of every copy integrating it."""
+    r, a = _scan()
+    poses = np.array([[0.0, 0.0, 0.0], [0.35, 0.1, 0.2], [-0.2, 0.3, -0.1], [0.1, -0.4, 0.5]])
+    idx = np.array([1, 1, 1, 3])                       # parents drawn (systematic: sorted), 0 and 2 not drawn
+    sets = []
+    for once in (False, True):
+        g = GridSet(1, 0.1, tile_shift=3, log_odds=False)
+        integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
+        g.fork(np.zeros(4, dtype=int))
+        integrate_scan(g, np.arange(4), poses, np.zeros(3), r, a, MODEL)   # the particles' maps differ now
+        moved = poses[idx] + np.array([0.05, 0.0, 0.0])
+        if once:
+            g.fork(idx)
+            _, first, inv = np.unique(idx, return_index=True, return_inverse=True)
+            integrate_scan(g, first, moved[first], np.zeros(3), r, a, MODEL)
+            g.adopt(first[inv])
+        else:
+            g.fork(idx)
+            integrate_scan(g, np.arange(4), moved, np.zeros(3), r, a, MODEL)
+        np.testing.assert_array_equal(g.ref, _counts_from_tables(g))            # counts match the tables
+        free = g.free_stack[:g.free_top[0]]
+        assert np.all(g.ref[free] == 0) and np.unique(free).size == free.size == g.capacity - g.tiles_in_use
+        sets.append((g, _maps(g)))
+    (g0, m0), (g1, m1) = sets
+    for x, y in zip(m0, m1):
+        np.testing.assert_array_equal(x, y)
+    assert np.array_equal(g1.tables[0], g1.tables[2])                  # the copies share every tile
+    assert g1.tiles_in_use < g0.tiles_in_use                          # the copies' own tiles are not made
+
+
+def test_adopt_refuses_a_source_that_is_not_its_own():
+    g = GridSet(3, 0.1, tile_shift=3)
+    with pytest.raises(ValueError, match="adopt"):
+        g.adopt([1, 2, 2])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fork_in_place_equals_fork_by_copy(seed):
+    """Sorted parents (systematic resampling's) fork the tables in place: the same maps, tile for tile, as
+    copying the tables, with counts that match them and every tile no map holds on the free list."""
+    rng = np.random.default_rng(seed)
+    r, a = _scan()
+    n = 7
+    g = GridSet(1, 0.1, tile_shift=3, log_odds=False)
+    integrate_scan(g, [0], np.zeros((1, 3)), np.zeros(3), r, a, MODEL)
+    g.fork(np.zeros(n, dtype=int))
+    integrate_scan(g, np.arange(n), rng.normal(0.0, 0.3, (n, 3)), np.zeros(3), r, a, MODEL)
+    parents = np.sort(rng.integers(0, n, n))
+    expect = g.tables[parents].copy()
+    maps = [g.window(int(p), -80, -80, 160, 160, channel=1) for p in parents]
+    g.fork(parents)
+    np.testing.assert_array_equal(g.tables, expect)
+    np.testing.assert_array_equal(g.ref, _counts_from_tables(g))
+    free = g.free_stack[:g.free_top[0]]
+    assert np.all(g.ref[free] == 0) and np.unique(free).size == free.size == g.capacity - g.tiles_in_use
+    for k in range(n):
+        np.testing.assert_array_equal(g.window(k, -80, -80, 160, 160, channel=1), maps[k])
