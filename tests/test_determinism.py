@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 
 from conftest import shared_log
 
@@ -89,3 +90,31 @@ def test_kept_beams_equal_the_log_read_again(tmp_path, monkeypatch):
     P.RunJob(None, again, cfg, progress=False).run()
     _same(kept, again)
     assert (kept / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()
+
+
+def test_scan_cache_gives_back_every_scan_it_kept(monkeypatch):
+    """Scans of different widths and angle arrays, across chunk boundaries: each comes back as it went in
+    (float32 ranges), in order."""
+    import types
+
+    import rbpf.pipeline as P
+
+    monkeypatch.setattr(P.ScanCache, "CHUNK", 50)
+    rng = np.random.default_rng(4)
+    scans = []
+    for k in range(40):
+        nb = int(rng.integers(1, 31))
+        angles = np.linspace(-1.0, 1.0, nb) if k % 7 else np.linspace(-2.0, 2.0, nb)
+        scans.append(types.SimpleNamespace(ranges=rng.uniform(0.0, 30.0, nb), angles=angles,
+                                           laser_pose=rng.normal(size=3)))
+    cache = P.ScanCache()
+    for s in scans:
+        cache.add(s)
+    assert not cache.full and len(cache.items) == len(scans)
+    got = list(cache.items)
+    assert len(got) == len(scans)
+    for s, g in zip(scans, got):
+        np.testing.assert_array_equal(g.ranges, s.ranges.astype(np.float32))
+        np.testing.assert_array_equal(g.angles, s.angles)
+        np.testing.assert_array_equal(g.laser_pose, s.laser_pose)
+    np.testing.assert_array_equal(cache.items[17].ranges, scans[17].ranges.astype(np.float32))
