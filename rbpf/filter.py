@@ -257,6 +257,7 @@ class ParticleFilter:
         ne = neff(w)
         resampled = self.last_odom is not None and ne < cfg.resampleThreshold * self.n
         t4 = time.perf_counter()
+        which = self._all
         if resampled:
             # resampling first, as GMapping does: the scan is integrated once per parent drawn (its copies have
             # one pose and one map, so the same result), into its first copy, which the others then share;
@@ -269,15 +270,13 @@ class ParticleFilter:
             self.acc = self.acc[idx]
             self.logw = np.zeros(self.n)
             self.resamplings += 1
-            _, first, inv = np.unique(idx, return_index=True, return_inverse=True)
+            _, which, inv = np.unique(idx, return_index=True, return_inverse=True)
             tm["resampling"] += time.perf_counter() - t4
             t4 = time.perf_counter()
-            integrate_scan(self.grids, first, self.poses[first], mount, scan.ranges, scan.angles, self.model,
-                           cfg.particleRays)
-            self.grids.adopt(first[inv])
-        else:
-            integrate_scan(self.grids, self._all, self.poses, mount, scan.ranges, scan.angles, self.model,
-                           cfg.particleRays)
+        integrate_scan(self.grids, which, self.poses[which], mount, scan.ranges, scan.angles, self.model,
+                       cfg.particleRays)
+        if resampled:
+            self.grids.adopt(which[inv])
         t5 = time.perf_counter()
         tm["mapping"] += t5 - t4
         if self.tree.size > self._prune_at:
