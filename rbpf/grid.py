@@ -336,8 +336,8 @@ class GridSet:
         parents = np.ascontiguousarray(parents, dtype=np.int64)
         if parents.shape == (self.n_maps,) and parents.size and parents.min() >= 0 and parents.max() < self.n_maps \
                 and (parents[1:] >= parents[:-1]).all():
-            # resampling's case: in place, without a second set of tables (at 300 particles on Intel with
-            # 16-cell tiles, 12 MB more at the moment the tiles in use are at their most)
+            # resampling's case: in place, without a second set of tables (Intel, 300 particles, 16-cell
+            # tiles: 8-12 MB of tables; the peak RSS measured 1-2 MB lower)
             _fork_sorted(self.tables, self.ref, self.free_stack, self.free_top, parents)
             return
         new = self.tables[parents]

@@ -11,8 +11,8 @@ Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters (at mo
 visited more often has both halved, which keeps their ratio), ``MXY`` the mean hit point's offset from the
 cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), x in the high byte and y in the low
 one, so the mean hit point is ``((i + (MXY >> 8) / QSCALE) * res, (j + (MXY & 255) / QSCALE) * res)``
-(:func:`mean_xy`; 1/255 of a 5 cm cell is 0.2 mm, a twentieth of the 4 mm that GMapping's float sums keep
-for a cell hit 10^5 times). 6 bytes a cell instead of the 16 of float32 counters and sums. The log-odds of occupancy, which the scan matcher never reads, live beside
+(:func:`mean_xy`; 1/255 of a 5 cm cell is 0.2 mm). 6 bytes a cell instead of the 16 of float32 counters and
+sums. The log-odds of occupancy, which the scan matcher never reads, live beside
 the pool in a float32 array ``(M, T, T)`` for the maps that keep them (``(0, T, T)`` for those that do not).
 
 Beside the pool, the matcher's occupancy state of every cell, a uint8 array ``(M, T, T)`` with the pool's tile
