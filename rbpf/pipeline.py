@@ -9,6 +9,7 @@ import numpy as np
 
 from rbpf.config import Config
 from rbpf.errors import InputError
+from rbpf.jitpages import CompilerPages
 from rbpf.logs import open_log, range_limits
 from rbpf.odometry import odometry_stream
 from rbpf.poses import compose, inverse, relative_many, wrap
@@ -575,6 +576,8 @@ class RunJob:
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         cache = ScanCache()
+        # LLVM's code pages, read in to load the kernels, dropped once they are (see rbpf.jitpages)
+        pages = CompilerPages(not os.environ.get("RBPF_KEEP_LLVM_PAGES"))
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
         last_k = start - 1
         t_read = 0.0
@@ -599,6 +602,7 @@ class RunJob:
             last_k = k
             if due:
                 info = pf.update(scan, k, increments)
+                pages.check()
                 ancestors.append(pf.tree.distinct_ancestors(pf.nodes, DEPLETION_DEPTH))
                 neffs.append(info["neff"])
                 scores.append(float(np.mean(info["score"])))
