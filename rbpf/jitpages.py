@@ -34,8 +34,9 @@ def _ranges(pattern: str):
 class CompilerPages:
     """Drops LLVM's resident code pages when they have grown back (call :meth:`check` between updates)."""
 
-    def __init__(self, enabled: bool = True):
+    def __init__(self, enabled: bool = True, regrowth: int = REGROWTH):
         self.enabled = bool(enabled) and sys.platform.startswith("linux")
+        self.regrowth = int(regrowth)
         self.released = 0          # times the pages were dropped
         self._page = os.sysconf("SC_PAGE_SIZE") if self.enabled else 4096
         self._madvise = None
@@ -55,13 +56,13 @@ class CompilerPages:
             return int(f.read().split()[2]) * self._page
 
     def check(self) -> bool:
-        """Drops the pages if the file-backed resident set grew by ``REGROWTH`` since the last drop (or this is
-        the first call); True if it dropped them."""
+        """Drops the pages if the file-backed resident set grew by ``regrowth`` bytes since the last drop (or
+        this is the first call); True if it dropped them."""
         if not self.enabled:
             return False
         try:
             now = self._file_resident()
-            if self._mark >= 0 and now < self._mark + REGROWTH:
+            if self._mark >= 0 and now < self._mark + self.regrowth:
                 return False
             for lo, hi in _ranges(LIBRARY):
                 if self._madvise(lo, hi - lo, MADV_PAGEOUT) != 0:
