@@ -13,9 +13,10 @@ from rbpf.errors import InputError
 from rbpf.outputs import atomic_open
 
 NAME = "checkpoint.npz"
-VERSION = 5   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states;
+VERSION = 6   # 2: cells ordered hits, visits, sx, sy, log-odds; particle maps without log-odds; 3: cell states;
               # 4: uint16 cells (hits, visits, mean hit offsets), log-odds beside them;
-              # 5: the mean hit offsets one byte each, in one uint16 channel
+              # 5: the mean hit offsets one byte each, in one uint16 channel;
+              # 6: uint8 cells (hits, visits, mean hit offsets x and y, state)
 
 
 def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) -> str:
@@ -27,7 +28,7 @@ def save(out_dir, pf, next_scan: int, history: dict, cfg_toml: str, log: str) ->
     arrays = {
         "poses": pf.poses, "logw": pf.logw, "acc": pf.acc, "nodes": pf.nodes,
         "last_odom": pf.last_odom if pf.last_odom is not None else np.zeros(3),
-        "pool": g.pool[: g.capacity], "lo": g.lo[: g.capacity], "state": g.state[: g.capacity], "ref": g.ref,
+        "pool": g.pool[: g.capacity], "lo": g.lo[: g.capacity], "ref": g.ref,
         "free_stack": g.free_stack,
         "free_top": g.free_top,
         "tables": g.tables, "tree_parent": t.parent[: t.size], "tree_pose": t.pose[: t.size],
@@ -68,7 +69,6 @@ def restore(pf, meta, data) -> None:
     pf.times.update(meta["times"])
     pf.rng.bit_generator.state = meta["rng"]
     g.pool = data["pool"].copy()
-    g.state = data["state"].copy()
     g.lo = data["lo"].copy()
     g.ref = data["ref"].copy()
     g.free_stack = data["free_stack"].copy()

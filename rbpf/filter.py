@@ -170,8 +170,8 @@ class ParticleFilter:
         self.model = model
         self.rng = rng
         n = cfg.particles
-        # the particles' maps keep no log-odds: the filter reads only the counting model and the mean hit
-        # points (7 bytes a cell instead of 11, with the cell state byte); the final map is re-integrated
+        # the particles' maps keep no log-odds: the filter reads only the counting model, the mean hit points
+        # and the cell states (5 bytes a cell instead of 9); the final map is re-integrated
         self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
                              occ_thr=cfg.fullnessThreshold)
         self.poses = np.zeros((n, 3))

@@ -16,11 +16,11 @@ import numpy as np
 from numba import njit, prange
 
 from rbpf.raycast import ray_cells
-from scanmatch.tiles import HITS, MXY, NCH, VISITS, empty_log_odds, empty_pool, empty_state
+from scanmatch.tiles import HITS, MX, MY, NCH, STATE, VISITS, empty_log_odds, empty_pool, state_of
 
 LO = -1   # GridSet.window's channel for the log-odds (kept beside the pool, not in it)
 
-__all__ = ["GridSet", "LO", "HITS", "VISITS", "MXY", "NCH"]
+__all__ = ["GridSet", "LO", "HITS", "VISITS", "MX", "MY", "STATE", "NCH"]
 
 
 @njit(cache=True)
@@ -168,33 +168,27 @@ def _make_writable(ref, free_stack, free_top, tables, which, out_x, out_y, count
 
 
 @njit(cache=True, parallel=True)
-def _fill_tiles(pool, lo, state, dst, src, nd, prior):
+def _fill_tiles(pool, lo, dst, src, nd, prior):
     """Tile dst[d] := a copy of tile src[d], or never observed where src[d] = -1 (the tiles in parallel: the
     destinations were free, so none is a source). Each tile is copied as flat runs of elements: assigning
     whole 3-D tiles goes through numba's n-dimensional iterator, several times slower."""
     has_lo = lo.shape[0] > 0
     cap = pool.shape[0]
-    ncell = state.shape[1] * state.shape[2]
+    ncell = pool.shape[1] * pool.shape[2]
     fp = pool.reshape(cap, ncell * pool.shape[3])
-    fs = state.reshape(cap, ncell)
     fl = lo.reshape(lo.shape[0], ncell)
     for d in prange(nd):
         new = dst[d]
         t = src[d]
         a = fp[new]
-        a2 = fs[new]
         if t < 0:
             a[:] = 0
-            a2[:] = 0
             if has_lo:
                 fl[new][:] = prior
         else:
             b = fp[t]
-            b2 = fs[t]
             for e in range(a.shape[0]):
                 a[e] = b[e]
-            for e in range(a2.shape[0]):
-                a2[e] = b2[e]
             if has_lo:
                 a3 = fl[new]
                 b3 = fl[t]
@@ -208,11 +202,10 @@ class GridSet:
     resolution   cell size in metres
     tile_shift   log2 of the tile side in cells (5 -> 32 x 32 cells)
     prior        log-odds of a cell never observed (l_0)
-    log_odds     whether the cells keep log-odds (``lo``, float32 beside the pool); without them, 7 bytes a cell
-                 instead of 11 (the pool's 6 and the state's 1): the counting model and mean hit points, all the
-                 scan matcher reads
-    occ_thr      the hits / visits above which a cell is occupied for the scan matcher: ``state`` (one byte a
-                 cell, the pool's tile ids) holds each cell's :func:`scanmatch.tiles.occupancy_state` for it
+    log_odds     whether the cells keep log-odds (``lo``, float32 beside the pool); without them, 5 bytes a cell
+                 instead of 9: the counting model, mean hit points and states, all the scan matcher reads
+    occ_thr      the hits / visits above which a cell is occupied for the scan matcher: ``state`` (the pool's
+                 STATE bytes as an (M, T, T) view) holds each cell's :func:`scanmatch.tiles.occupancy_state`
     """
 
     def __init__(self, n_maps: int, resolution: float, tile_shift: int = 5, capacity: int = 256,
@@ -237,7 +230,6 @@ class GridSet:
         """No map, and a pool of ``capacity`` free tiles."""
         self.pool = empty_pool(capacity, self.tile_shift)
         self.lo = empty_log_odds(capacity, self.tile_shift, log_odds)
-        self.state = empty_state(capacity, self.tile_shift)
         self.ref = np.zeros(capacity, dtype=np.int32)
         self.free_stack = np.arange(capacity - 1, -1, -1, dtype=np.int32)
         self.free_top = np.array([capacity], dtype=np.int64)
@@ -256,6 +248,11 @@ class GridSet:
         return self._log_odds
 
     @property
+    def state(self) -> np.ndarray:
+        """The cells' occupancy states for the scan matcher, ``(M, T, T)`` uint8: a view of the pool's STATE bytes."""
+        return state_of(self.pool)
+
+    @property
     def capacity(self) -> int:
         return self.pool.shape[0]
 
@@ -265,7 +262,7 @@ class GridSet:
 
     @property
     def tile_bytes(self) -> int:
-        return self.tile_size * self.tile_size * (self.pool.shape[3] * self.pool.itemsize + 1
+        return self.tile_size * self.tile_size * (self.pool.shape[3] * self.pool.itemsize
                                                   + (4 if self.log_odds else 0))
 
     def nbytes_in_use(self) -> int:
@@ -289,9 +286,6 @@ class GridSet:
         pool = np.empty((new,) + self.pool.shape[1:], dtype=self.pool.dtype)   # tiles are set when allocated
         _move_rows(self.pool, pool)
         self.pool = pool
-        state = np.empty((new,) + self.state.shape[1:], dtype=np.uint8)
-        _move_rows(self.state, state)
-        self.state = state
         if self.log_odds:
             lo = np.empty((new,) + self.lo.shape[1:], dtype=np.float32)
             _move_rows(self.lo, lo)
@@ -386,7 +380,7 @@ class GridSet:
             status, self._epoch, nd = _make_writable(self.ref, self.free_stack, self.free_top, self.tables, which,
                                                      self._lists[0], self._lists[1], counts, self._seen, self._epoch,
                                                      dst, src)
-            _fill_tiles(self.pool, self.lo, self.state, dst, src, nd, self.prior)
+            _fill_tiles(self.pool, self.lo, dst, src, nd, self.prior)
             if status == 0:
                 self.peak_in_use = max(self.peak_in_use, self.tiles_in_use)
                 return
@@ -404,8 +398,9 @@ class GridSet:
 
     def window(self, k: int, i0: int, j0: int, width: int, height: int, channel: int = LO,
                fill: float = 0.0) -> np.ndarray:
-        """Dense float32 copy of one channel of map k (HITS, VISITS, MXY of the pool, or LO, the log-odds) for
-        cells [i0, i0+width) x [j0, j0+height); row 0 = lowest y. Cells in tiles never observed get ``fill``."""
+        """Dense float32 copy of one channel of map k (HITS, VISITS, MX, MY, STATE of the pool, or LO, the
+        log-odds) for cells [i0, i0+width) x [j0, j0+height); row 0 = lowest y. Cells in tiles never observed get
+        ``fill``."""
         out = np.full((height, width), fill, dtype=np.float32)
         if channel == LO:
             if not self.log_odds:

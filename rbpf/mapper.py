@@ -33,7 +33,7 @@ from numba import njit, prange
 
 from rbpf.outputs import OCCUPIED_THRESH
 from rbpf.raycast import max_cells, ray_cells
-from scanmatch.tiles import HITS, MXY, QSCALE, VISITS, VISITS_MAX, occupancy_state, pack_xy
+from scanmatch.tiles import HITS, MARK, MX, MY, QSCALE, STATE, VISITS, VISITS_MAX, occupancy_state
 
 
 # no-return rays stop at cells the map files call occupied
@@ -96,17 +96,14 @@ def beam_ends(poses, mount, ranges, angles, max_range, max_urange):
     return lx, ly, ex, ey, hit
 
 
-MARK = 0x8000   # the top bit of a cell's VISITS: the end cell of one of this scan's hits (see _integrate)
-
-
 @njit(cache=True, inline="always")
 def _visit(pool, t, a, b):
-    """One more visit of cell (a, b) of tile t; at VISITS_MAX visits both counters are halved (their ratio
-    kept to within a count), so they never reach the mark bit."""
+    """One more visit of cell (a, b) of tile t; at VISITS_MAX visits both counters are halved first, rounded
+    alike (their ratio kept to within a count, hits still at most visits), so they stay within a byte."""
     v = pool[t, a, b, VISITS]
     if v >= VISITS_MAX:
         pool[t, a, b, HITS] = (pool[t, a, b, HITS] + 1) >> 1
-        v = v >> 1
+        v = (v + 1) >> 1
     pool[t, a, b, VISITS] = v + 1
 
 
@@ -122,20 +119,21 @@ def _observe(pool, lo, t, a, b, dl, l_min, l_max, has_lo):
 @njit(cache=True, inline="always")
 def _hit(pool, t, a, b, ox, oy, res):
     """One more hit of cell (a, b) of tile t at offset (ox, oy) metres from its lower-left corner: the running
-    mean of the hit offsets (MXY, in 1/QSCALE of a cell, rounded) takes it in."""
+    mean of the hit offsets (MX, MY, in 1/QSCALE of a cell, rounded) takes it in. The cell was visited first,
+    so hits stay at most visits."""
     h = pool[t, a, b, HITS] + 1
     pool[t, a, b, HITS] = h
     qx = min(max(ox / res * QSCALE, 0.0), QSCALE)
     qy = min(max(oy / res * QSCALE, 0.0), QSCALE)
-    v = pool[t, a, b, MXY]
-    mx = np.float64(v >> 8)
-    my = np.float64(v & 255)
-    pool[t, a, b, MXY] = pack_xy(int(math.floor(mx + (qx - mx) / h + 0.5)), int(math.floor(my + (qy - my) / h + 0.5)))
+    mx = np.float64(pool[t, a, b, MX])
+    my = np.float64(pool[t, a, b, MY])
+    pool[t, a, b, MX] = np.uint8(int(math.floor(mx + (qx - mx) / h + 0.5)))
+    pool[t, a, b, MY] = np.uint8(int(math.floor(my + (qy - my) / h + 0.5)))
 
 
 @njit(cache=True, inline="always")
 def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
-    """Mark (``on``) or unmark the end cells of the hits of ray set q in map k: a marked cell's VISITS has its
+    """Mark (``on``) or unmark the end cells of the hits of ray set q in map k: a marked cell's STATE has its
     MARK bit set, so the ray tracing sees the mark in the cell it reads anyway."""
     m = (1 << shift) - 1
     for b in range(hit.shape[0]):
@@ -143,15 +141,15 @@ def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
             i = int(math.floor(ex[q, b] * inv))
             j = int(math.floor(ey[q, b] * inv))
             t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
-            v = pool[t, j & m, i & m, VISITS]
+            v = pool[t, j & m, i & m, STATE]
             if on:
-                pool[t, j & m, i & m, VISITS] = v | MARK
+                pool[t, j & m, i & m, STATE] = v | MARK
             else:
-                pool[t, j & m, i & m, VISITS] = v & (MARK - 1)
+                pool[t, j & m, i & m, STATE] = v & (MARK - 1)
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx, sy, ex, ey, hit, noret, l_occ,
+def _integrate(pool, lo, occ_thr, tables, which, tox, toy, shift, res, sx, sy, ex, ey, hit, noret, l_occ,
                l_free, l_0, l_min, l_max, nbuf, stop_lo):
     m = (1 << shift) - 1
     inv = 1.0 / res
@@ -163,7 +161,7 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx
         k = which[q]
         bi = np.empty(nbuf, dtype=np.int64)
         bj = np.empty(nbuf, dtype=np.int64)
-        # 1. the end cells of this scan's hits are marked (the MARK bit of their visits): other beams of the
+        # 1. the end cells of this scan's hits are marked (the MARK bit of their state): other beams of the
         # same scan do not clear them (a dense laser's grazing rays would otherwise wear walls away). The tiles
         # are this map's own (made writable along every ray), and the marks are undone in step 3.
         _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, True)
@@ -187,7 +185,7 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx
                     t = tables[k, ty, tx]
                     ptx = tx
                     pty = ty
-                if pool[t, j & m, i & m, VISITS] & MARK:
+                if pool[t, j & m, i & m, STATE] & MARK:
                     blocked = blocked or noret[b]
                     continue
                 # a no-return ray meeting a cell the map holds as occupied: more likely a return the laser
@@ -201,7 +199,7 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx
                 # one more visit only lowers hits / visits, and a cell never hit stays in state 0 (tested on its
                 # hits, in the cell just written, so the free cells' state bytes are not read)
                 if pool[t, j & m, i & m, HITS] > 0:
-                    state[t, j & m, i & m] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
+                    pool[t, j & m, i & m, STATE] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
                                                              np.float64(pool[t, j & m, i & m, VISITS]), occ_thr)
         # 3. the marks undone, then the hits (the cells of steps 2 and 3 are disjoint, so the order is free)
         _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, False)
@@ -214,7 +212,7 @@ def _integrate(pool, lo, state, occ_thr, tables, which, tox, toy, shift, res, sx
                 t = tables[k, (j >> shift) - toy, (i >> shift) - tox]
                 _observe(pool, lo, t, j & m, i & m, d_occ, l_min, l_max, has_lo)
                 _hit(pool, t, j & m, i & m, x1 - i * res, y1 - j * res, res)
-                state[t, j & m, i & m] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
+                pool[t, j & m, i & m, STATE] = occupancy_state(np.float64(pool[t, j & m, i & m, HITS]),
                                                          np.float64(pool[t, j & m, i & m, VISITS]), occ_thr)
 
 
@@ -261,7 +259,7 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
-    _integrate(grids.pool, grids.lo, grids.state, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
+    _integrate(grids.pool, grids.lo, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
                grids.tile_shift, grids.resolution, sx, sy, ex, ey, hit, noret, float(model.l_occ),
                float(model.l_free), float(model.l_0), float(model.l_min), float(model.l_max), nbuf, STOP_LO)
 

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from scanmatch.tiles import MXY, mean_xy, tile_of
+from scanmatch.tiles import MX, MY, mean_xy, tile_of
 
 
 @njit(cache=True, inline="always")
@@ -56,7 +56,7 @@ def end_cell(lx, ly, cl, sl, bx, by, fx, fy, inv):
 @njit(cache=True, inline="always")
 def _window_in_tile(cells, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey, cx):
     """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile: states
-    ``st[t, row, column]``, mean hit offsets ``cells[t, row, column, cx]`` (packed as MXY: the pool and MXY, or a
+    ``st[t, row, column]``, mean hit offsets ``cells[t, row, column, cx]`` and ``cx + 1`` (the pool and MX, or a
     beam's patch, :func:`read_patches`, and 0)."""
     best = math.inf
     bmx = bmy = 0.0
@@ -66,7 +66,7 @@ def _window_in_tile(cells, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey, c
             c = c0 + yy
             if st[t, c, a] != 2 or st[t, c + dj, a + di] != 0:
                 continue
-            mx, my = mean_xy(ie - kernel + xx, je - kernel + yy, cells[t, c, a, cx], res)
+            mx, my = mean_xy(ie - kernel + xx, je - kernel + yy, cells[t, c, a, cx], cells[t, c, a, cx + 1], res)
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
@@ -108,7 +108,7 @@ def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
             best = math.inf
             if t >= 0:
                 best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel,
-                                       res, ex, ey, MXY)[0]
+                                       res, ex, ey, MX)[0]
         else:
             best = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)[0]
         if best < math.inf:
@@ -211,7 +211,8 @@ def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mou
                         continue
                     occ[a, bb] = st[t, jj & m, i & m]
                     if occ[a, bb] == 2:
-                        pmx[a, bb], pmy[a, bb] = mean_xy(i, jj, pool[t, jj & m, i & m, MXY], res)
+                        pmx[a, bb], pmy[a, bb] = mean_xy(i, jj, pool[t, jj & m, i & m, MX], pool[t, jj & m, i & m, MY],
+                                                         res)
             for j in range(nj):
                 ex = exs[j]
                 ey = eys[j]
@@ -308,7 +309,7 @@ def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
         if t < 0:
             return math.inf, 0.0, 0.0
         return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel, res, ex,
-                               ey, MXY)
+                               ey, MX)
     best = math.inf
     bmx = bmy = 0.0
     for xx in range(-kernel, kernel + 1):
@@ -323,7 +324,7 @@ def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, ke
             t2 = tile_of(table, tox, toy, shift, i2, j2)
             if t2 >= 0 and st[t2, j2 & m, i2 & m] != 0:
                 continue
-            mx, my = mean_xy(i, j, pool[t, j & m, i & m, MXY], res)
+            mx, my = mean_xy(i, j, pool[t, j & m, i & m, MX], pool[t, j & m, i & m, MY], res)
             d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
             if d2 < best:
                 best = d2
@@ -343,16 +344,16 @@ PATCH_SIDE = 2 * (PATCH_REACH + 2) + 1   # + the kernel (1 cell) + the back cell
 def patch_workspace(slots: int, beams: int):
     """Room for the patches of ``slots`` climbs at once, ``beams`` beams each, laid out as tiles are (row = y):
     occupancy state (0: hits / visits below occ_thr or unobserved, 1: equal, 2: above), the mean hit point's
-    offsets (MXY), patch origin."""
+    offsets (MX, MY), patch origin."""
     return (np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE), dtype=np.uint8),
-            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 1), dtype=np.uint16),
+            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.uint8),
             np.zeros((slots, beams, 2), dtype=np.int64))
 
 
 @njit(cache=True)
 def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org):
     """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their state (``st``; 0
-    where never observed) into ``occ[b]``, the mean hit point's offsets (MXY) into ``mean[b]``, and
+    where never observed) into ``occ[b]``, the mean hit point's offsets (MX, MY) into ``mean[b]``, and
     the patch's first cell into ``org[b]``."""
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
@@ -375,7 +376,8 @@ def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by,
                     continue
                 occ[b, cc, a] = st[t, j & m, i & m]
                 if occ[b, cc, a] == 2:
-                    mean[b, cc, a, 0] = pool[t, j & m, i & m, MXY]
+                    mean[b, cc, a, 0] = pool[t, j & m, i & m, MX]
+                    mean[b, cc, a, 1] = pool[t, j & m, i & m, MY]
 
 
 @njit(cache=True, inline="always")

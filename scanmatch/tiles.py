@@ -1,44 +1,39 @@
 """The tiled grid layout shared by the mapper (writer) and the scan matcher (reader).
 
-A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a uint16 array of
+A map is cut into square tiles of ``T = 2**shift`` cells. All tiles live in one pool, a uint8 array of
 shape ``(M, T, T, NCH)``; a map (one particle's) is a table of tile ids, an int32 array ``(TY, TX)`` whose
 entry -1 means "never observed". Table entry ``[ty, tx]`` holds the cells with global indices
 ``i in [(tx + tox) * T, (tx + tox + 1) * T)`` and ``j`` likewise with ``ty + toy``; cell ``(i, j)`` covers
 ``[i * res, (i + 1) * res) x [j * res, (j + 1) * res)`` in world metres, so the grid grows in every direction
 by moving the table's origin ``(tox, toy)`` (in tiles).
 
-Channels of a cell: ``HITS`` and ``VISITS`` the counting model's counters (at most VISITS_MAX: a cell
-visited more often has both halved, which keeps their ratio), ``MXY`` the mean hit point's offset from the
-cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), x in the high byte and y in the low
-one, so the mean hit point is ``((i + (MXY >> 8) / QSCALE) * res, (j + (MXY & 255) / QSCALE) * res)``
-(:func:`mean_xy`; 1/255 of a 5 cm cell is 0.2 mm). 6 bytes a cell instead of the 16 of float32 counters and
-sums. The log-odds of occupancy, which the scan matcher never reads, live beside
-the pool in a float32 array ``(M, T, T)`` for the maps that keep them (``(0, T, T)`` for those that do not).
-
-Beside the pool, the matcher's occupancy state of every cell, a uint8 array ``(M, T, T)`` with the pool's tile
-ids (:func:`occupancy_state` of the cell's counters, kept up to date by the mapper): the scan matcher tests
-cells against it instead of dividing hits by visits for every cell it looks at.
+The five bytes of a cell: ``HITS`` and ``VISITS``, the counting model's counters (at most VISITS_MAX: a cell
+visited more often has both halved, which keeps their ratio to within a count); ``MX`` and ``MY``, the mean
+hit point's offset from the cell's lower-left corner in 1/QSCALE of a cell (a running mean, rounded), so the
+mean hit point is ``((i + MX / QSCALE) * res, (j + MY / QSCALE) * res)`` (:func:`mean_xy`; 1/255 of a 5 cm
+cell is 0.2 mm); ``STATE``, the scan matcher's occupancy state of the cell (:func:`occupancy_state` of its
+counters, kept up to date by the mapper), so the matcher tests cells against it instead of dividing hits by
+visits for every cell it looks at, and finds the mean hit point in the bytes beside it. The top bit of STATE
+is the mapper's mark while it integrates a scan (see rbpf.mapper); no reader sees it set. 5 bytes a cell
+instead of the 16 of float32 counters and sums. The log-odds of occupancy, which the scan matcher never reads,
+live beside the pool in a float32 array ``(M, T, T)`` for the maps that keep them (``(0, T, T)`` for those
+that do not).
 """
 
 import numpy as np
 from numba import njit
 
-HITS, VISITS, MXY = 0, 1, 2
-NCH = 3
-QSCALE = 255.0          # MXY: each offset in 1/QSCALE of a cell, 0 to QSCALE in one byte (0.2 mm at 5 cm)
-VISITS_MAX = 32767      # the top bit of VISITS is the mapper's mark (see rbpf.mapper)
+HITS, VISITS, MX, MY, STATE = 0, 1, 2, 3, 4
+NCH = 5
+QSCALE = 255.0          # MX, MY: each offset in 1/QSCALE of a cell, 0 to QSCALE in one byte (0.2 mm at 5 cm)
+VISITS_MAX = 255        # one byte each for HITS and VISITS
+MARK = 0x80             # the top bit of STATE: the mapper's mark (the states are 0, 1 and 2)
 
 
 @njit(cache=True, inline="always")
-def mean_xy(i, j, v, res):
-    """World coordinates (x, y) of the mean hit point of cell (i, j), its MXY channel v."""
-    return (i + (v >> 8) * (1.0 / QSCALE)) * res, (j + (v & 255) * (1.0 / QSCALE)) * res
-
-
-@njit(cache=True, inline="always")
-def pack_xy(qx, qy):
-    """MXY of offsets qx, qy in 1/QSCALE of a cell (integers in [0, QSCALE])."""
-    return np.uint16((qx << 8) | qy)
+def mean_xy(i, j, mx, my, res):
+    """World coordinates (x, y) of the mean hit point of cell (i, j), its MX and MY bytes mx, my."""
+    return (i + mx * (1.0 / QSCALE)) * res, (j + my * (1.0 / QSCALE)) * res
 
 
 @njit(cache=True, inline="always")
@@ -67,7 +62,7 @@ def occupancy_state(hits, visits, occ_thr):
 
 def empty_pool(n_tiles: int, shift: int) -> np.ndarray:
     t = 1 << shift
-    return np.zeros((n_tiles, t, t, NCH), dtype=np.uint16)
+    return np.zeros((n_tiles, t, t, NCH), dtype=np.uint8)
 
 
 def empty_log_odds(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarray:
@@ -76,6 +71,6 @@ def empty_log_odds(n_tiles: int, shift: int, log_odds: bool = True) -> np.ndarra
     return np.zeros((n_tiles if log_odds else 0, t, t), dtype=np.float32)
 
 
-def empty_state(n_tiles: int, shift: int) -> np.ndarray:
-    t = 1 << shift
-    return np.zeros((n_tiles, t, t), dtype=np.uint8)
+def state_of(pool: np.ndarray) -> np.ndarray:
+    """The STATE bytes of a pool as an ``(M, T, T)`` array (a view: writing it writes the pool)."""
+    return pool[..., STATE]

@@ -7,7 +7,7 @@ from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan, probability
 from reference import integrate_ref, logodds_update_ref
 from rbpf.grid import LO
-from scanmatch.tiles import HITS, MXY, QSCALE, VISITS, VISITS_MAX
+from scanmatch.tiles import HITS, MX, MY, QSCALE, STATE, VISITS, VISITS_MAX
 
 
 def _dense_cells(g, k=0):
@@ -25,8 +25,8 @@ def _dense_cells(g, k=0):
                     lo = float(g.lo[tid, a, b]) if g.log_odds else math.nan
                     h = float(v[HITS])
                     out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [
-                        lo, h, float(v[VISITS]), h * float(v[MXY] >> 8) / QSCALE * g.resolution,
-                        h * float(v[MXY] & 255) / QSCALE * g.resolution]
+                        lo, h, float(v[VISITS]), h * float(v[MX]) / QSCALE * g.resolution,
+                        h * float(v[MY]) / QSCALE * g.resolution]
     return out
 
 
@@ -67,14 +67,14 @@ def test_integrate_matches_reference(seed, ray_back):
 
 
 def test_maps_without_log_odds_count_the_same_to_the_bit():
-    """The particles' maps keep no log-odds (6 bytes a cell + the state byte): their counting model and mean
-    hit points equal those of a full map fed the same scans, bit for bit, no-return rays and all."""
+    """The particles' maps keep no log-odds (5 bytes a cell): their counting model, mean hit points and states
+    equal those of a full map fed the same scans, bit for bit, no-return rays and all."""
     rng = np.random.default_rng(9)
     model = SensorModel(max_range=8.0, max_urange=6.0)
     full = GridSet(2, 0.1, tile_shift=3)
     lean = GridSet(2, 0.1, tile_shift=3, log_odds=False)
     assert full.log_odds and not lean.log_odds
-    assert (lean.tile_bytes, full.tile_bytes) == (64 * (6 + 1), 64 * (6 + 4 + 1))   # + the cell's state byte
+    assert (lean.tile_bytes, full.tile_bytes) == (64 * 5, 64 * (5 + 4))
     nb = 41
     angles = np.linspace(-2.0, 2.0, nb)
     for _ in range(8):
@@ -86,7 +86,7 @@ def test_maps_without_log_odds_count_the_same_to_the_bit():
     for k in range(2):
         i0, j0, i1, j1 = full.extent_cells(k)
         assert lean.extent_cells(k) == (i0, j0, i1, j1)
-        for ch in (HITS, VISITS, MXY):
+        for ch in (HITS, VISITS, MX, MY, STATE):
             a = full.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             b = lean.window(k, i0, j0, i1 - i0, j1 - j0, ch)
             assert np.array_equal(a, b), ch
@@ -132,7 +132,7 @@ def test_cell_states_follow_the_counters():
 
 def test_counters_halve_at_their_limit():
     """A cell visited VISITS_MAX times has both counters halved at its next visit (their ratio kept to within
-    a count), so they never reach the mapper's mark bit; its state follows the halved counters."""
+    a count, hits at most visits), so they stay within their byte; its state follows the halved counters."""
     model = SensorModel(max_range=8.0, max_urange=6.0)
     g = GridSet(1, 0.1, tile_shift=3, log_odds=False)
     pose = np.array([[0.05, 0.05, 0.0]])   # one beam along row 0, from cell (0, 0) to its end in cell (10, 0)
@@ -143,15 +143,55 @@ def test_counters_halve_at_their_limit():
         t = g.tables[0, -g.toy, (i >> 3) - g.tox]
         return g.pool[t, 0, i & 7], g.state[t, 0, i & 7:(i & 7) + 1]
 
-    free, hit = cell(5), cell(10)
-    free[0][VISITS], free[0][HITS] = VISITS_MAX, 4001
-    hit[0][VISITS], hit[0][HITS] = VISITS_MAX, VISITS_MAX - 5
-    integrate_scan(g, [0], pose, np.zeros(3), *beam, model)
-    free, hit = cell(5), cell(10)
-    assert (free[0][HITS], free[0][VISITS]) == (2001, VISITS_MAX // 2 + 1)
-    assert (hit[0][HITS], hit[0][VISITS]) == ((VISITS_MAX - 4) // 2 + 1, VISITS_MAX // 2 + 1)
-    for c, (h, v) in ((free, (2001, VISITS_MAX // 2 + 1)), (hit, ((VISITS_MAX - 4) // 2 + 1, VISITS_MAX // 2 + 1))):
-        assert c[1][0] == _state_ref(h, v, g.occ_thr)
+    assert VISITS_MAX == 255
+    for hits_before, hit_after in ((VISITS_MAX - 5, 125 + 1), (VISITS_MAX, 128 + 1)):
+        free, hit = cell(5), cell(10)
+        free[0][VISITS], free[0][HITS] = VISITS_MAX, 101
+        hit[0][VISITS], hit[0][HITS] = VISITS_MAX, hits_before
+        integrate_scan(g, [0], pose, np.zeros(3), *beam, model)
+        free, hit = cell(5), cell(10)
+        assert (free[0][HITS], free[0][VISITS]) == (51, 128 + 1)                 # (101 + 1) / 2, (255 + 1) / 2 + 1
+        assert (hit[0][HITS], hit[0][VISITS]) == (hit_after, 128 + 1)            # halved, then the hit counted
+        for c, (h, v) in ((free, (51, 129)), (hit, (hit_after, 129))):
+            assert c[1][0] == _state_ref(h, v, g.occ_thr)
+
+
+def test_halved_counters_keep_the_ratio_of_the_unbounded_ones():
+    """Hundreds of scans (two alternating, so cells see mixed hits and misses) halve the busy cells' counters
+    again and again; every cell's hits / visits stays within what halving can move it from the reference's
+    unbounded counts: each halving rounds by at most 1 / 128, and between halvings the bounded counts hold at
+    least 128 visits, so the part of a period of scans not yet complete moves them by at most the period's
+    visits / 128."""
+    model = SensorModel(max_range=8.0, max_urange=6.0)
+    g = GridSet(1, 0.1, tile_shift=3, log_odds=False)
+    ref = {}
+    nb = 29
+    angles = np.linspace(-1.5, 1.5, nb)
+    rng = np.random.default_rng(11)
+    scans = [(np.array([0.03, -0.02, 0.01]), (2.0 + 0.4 * rng.random(nb)).astype(np.float32)),
+             (np.array([-0.04, 0.05, -0.02]), (2.1 + 0.4 * rng.random(nb)).astype(np.float32))]
+    periods = 300
+    for _ in range(periods):
+        for pose, ranges in scans:
+            integrate_scan(g, [0], pose[None], np.zeros(3), ranges, angles, model)
+            integrate_ref(ref, pose, np.zeros(3), ranges.astype(np.float64), angles, 0.1, model)
+    got = _dense_cells(g)
+    assert set(got) == set(ref)
+    halved = 0
+    for c, v in ref.items():
+        h, vis = got[c][1], got[c][2]
+        assert h <= vis <= VISITS_MAX, c
+        if v[2] > VISITS_MAX:
+            halved += 1
+        per_period = v[2] / periods
+        assert abs(h / vis - v[1] / v[2]) <= (per_period + 2) / 128.0, (c, h, vis, v[1], v[2])
+    assert halved > 50
+    st = _state_ref
+    for ty, tx in zip(*np.nonzero(g.tables[0] >= 0)):
+        t = g.tables[0, ty, tx]
+        for a in range(g.tile_size):
+            for b in range(g.tile_size):
+                assert g.state[t, a, b] == st(g.pool[t, a, b, HITS], g.pool[t, a, b, VISITS], g.occ_thr)
 
 
 def test_logodds_algebra_matches_the_seeds_formula():
