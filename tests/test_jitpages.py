@@ -1,26 +1,34 @@
-"""CompilerPages: LLVM's code pages leave the resident set, and numba still runs and compiles afterwards."""
+"""CompilerPages: LLVM's code pages leave the resident set, and numba still runs and compiles afterwards.
 
+Measured in a fresh interpreter: in this one, an earlier test's run may have dropped the pages already."""
+
+import json
+import subprocess
 import sys
 
-import numpy as np
 import pytest
-from numba import njit
 
-from rbpf.jitpages import LIBRARY, CompilerPages
+from rbpf.jitpages import CompilerPages
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="madvise(MADV_PAGEOUT) is Linux's")
 
+CHILD = r'''
+import json
+import numpy as np
+from numba import njit
+from rbpf.jitpages import LIBRARY, CompilerPages
 
-def _resident(pattern):
-    """(resident kB, of which clean and mapped by this process alone) of the mappings of ``pattern``, from
-    /proc/self/smaps: MADV_PAGEOUT drops the latter (pages another process maps too stay)."""
+
+def resident():
+    """(resident kB, of which clean and mapped by this process alone) of LLVM's mappings: MADV_PAGEOUT drops
+    the latter (pages another process maps too stay)."""
     rss = private = 0
     inside = False
     with open("/proc/self/smaps") as f:
         for line in f:
             head = line.split()
             if head and "-" in head[0] and not head[0].endswith(":"):
-                inside = len(head) >= 6 and pattern in head[5]
+                inside = len(head) >= 6 and LIBRARY in head[5]
             elif inside and line.startswith("Rss:"):
                 rss += int(head[1])
             elif inside and line.startswith("Private_Clean:"):
@@ -29,31 +37,47 @@ def _resident(pattern):
 
 
 @njit
-def _twice(a):
+def twice(a):
     return 2.0 * a
 
 
+out = {"first": float(twice(np.float64(1.5)))}       # LLVM has compiled something: its pages are resident
+out["before"] = resident()
+pages = CompilerPages(regrowth=64 << 10)             # a small compile reads back less than the run's 4 MB
+out["dropped"] = pages.check()
+out["after"] = resident()
+out["again_at_once"] = pages.check()
+
+
+@njit
+def fresh(a, b):                                     # compiling after the drop reads pages back
+    return a * b + 1.0
+
+
+out["fresh"] = float(fresh(np.float64(2.0), np.float64(3.0)))
+out["twice"] = float(twice(np.float64(4.0)))
+out["compiled"] = resident()
+out["dropped_again"] = pages.check()
+out["released"] = pages.released
+print("RESULT " + json.dumps(out))
+'''
+
+
 def test_pages_dropped_and_numba_still_works():
-    assert float(_twice(np.float64(1.5))) == 3.0   # LLVM has compiled something: its pages are resident
-    before, own = _resident(LIBRARY)
-    assert before > 1024, "libllvmlite is loaded and partly resident"
+    p = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    r = json.loads([ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")][-1][7:])
+    (before, own), (after, own_after) = r["before"], r["after"]
+    assert r["first"] == 3.0 and before > 1024, "libllvmlite is loaded and partly resident"
     if own < 1024:
         pytest.skip(f"another process maps the same pages ({before} kB resident, {own} kB this process's alone)")
-    pages = CompilerPages(regrowth=64 << 10)   # a small compile reads back less than the run's 4 MB
-    assert pages.check()
-    after, own_after = _resident(LIBRARY)
-    assert own_after < own / 4 and after <= before - (own - own_after), (before, own, after, own_after)
-    assert not pages.check(), "nothing grew back, so no second drop"
-
-    @njit
-    def fresh(a, b):              # compiling after the drop reads the pages back
-        return a * b + 1.0
-
-    assert float(fresh(np.float64(2.0), np.float64(3.0))) == 7.0
-    assert float(_twice(np.float64(4.0))) == 8.0
-    assert _resident(LIBRARY)[0] > after
-    assert pages.check(), "a compile brought the pages back: they are dropped again"
-    assert pages.released == 2
+    assert r["dropped"]
+    assert own_after < own / 4 and after <= before - (own - own_after), r
+    assert not r["again_at_once"], "nothing grew back, so no second drop"
+    assert r["fresh"] == 7.0 and r["twice"] == 8.0
+    assert r["compiled"][0] > after
+    assert r["dropped_again"], "a compile brought pages back: they are dropped again"
+    assert r["released"] == 2
 
 
 def test_disabled_does_nothing():
