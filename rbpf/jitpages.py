@@ -1,7 +1,7 @@
 """Giving back the compiler's code pages once numba has loaded the kernels.
 
 numba links even its cached kernels with LLVM, and doing so reads much of LLVM's code into memory: about
-50-75 MB of ``libllvmlite.so`` stays resident for the rest of the run, a quarter of a 300-particle run's peak,
+50-75 MB of ``libllvmlite.so`` stays resident for the rest of the run (a fifth of a 300-particle run's peak),
 though the kernels, once loaded, never run a line of it. On Linux, ``madvise(MADV_PAGEOUT)`` asks the kernel
 to drop those pages now rather than under memory pressure. They are clean pages of a file, so nothing is
 written anywhere, and if numba compiles or loads a kernel later they are read back from the file (a kernel

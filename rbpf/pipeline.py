@@ -576,7 +576,7 @@ class RunJob:
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         cache = ScanCache()
-        # LLVM's code pages, read in to load the kernels, dropped once they are (see rbpf.jitpages)
+        # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.jitpages)
         pages = CompilerPages(not os.environ.get("RBPF_KEEP_LLVM_PAGES"))
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
         last_k = start - 1
