@@ -428,20 +428,14 @@ def _move_rows(src: np.ndarray, dst: np.ndarray, chunk_bytes: int = 32 << 20) ->
 def _page_release():
     """A function that gives the whole pages of a C-contiguous array's memory back to the system
     (madvise(MADV_DONTNEED) on Linux; later reads see zeros), or None where that is not available."""
-    import sys
+    import mmap as _mmap
 
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        import ctypes
-        import mmap as _mmap
+    from rbpf.pages import madvise_function
 
-        libc = ctypes.CDLL(None, use_errno=True)
-        madvise = libc.madvise
-        madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-        page = _mmap.PAGESIZE
-    except (OSError, AttributeError):
+    madvise = madvise_function()
+    if madvise is None:
         return None
+    page = _mmap.PAGESIZE
 
     def release(a: np.ndarray) -> None:
         start = a.ctypes.data

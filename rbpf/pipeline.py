@@ -9,7 +9,7 @@ import numpy as np
 
 from rbpf.config import Config
 from rbpf.errors import InputError
-from rbpf.jitpages import CompilerPages
+from rbpf.pages import CompilerPages
 from rbpf.logs import open_log, range_limits
 from rbpf.odometry import odometry_stream
 from rbpf.poses import compose, inverse, relative_many, wrap
@@ -576,7 +576,7 @@ class RunJob:
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         cache = ScanCache()
-        # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.jitpages)
+        # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.pages)
         pages = CompilerPages(not os.environ.get("RBPF_KEEP_LLVM_PAGES"))
         neffs, scores, ancestors = history["neff"], history["scores"], history["ancestors"]
         last_k = start - 1

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from rbpf.jitpages import CompilerPages
+from rbpf.pages import CompilerPages
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="madvise(MADV_PAGEOUT) is Linux's")
 
@@ -16,7 +16,7 @@ CHILD = r'''
 import json
 import numpy as np
 from numba import njit
-from rbpf.jitpages import LIBRARY, CompilerPages
+from rbpf.pages import LIBRARY, CompilerPages
 
 
 def resident():

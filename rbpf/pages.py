@@ -1,4 +1,6 @@
-"""Giving back the compiler's code pages once numba has loaded the kernels.
+"""Handing memory pages back to the system: ``madvise`` from Python (:func:`madvise_function`), for the pool's
+old rows as it grows (rbpf.grid) and for the compiler's code pages once numba has loaded the kernels
+(:class:`CompilerPages`).
 
 numba links even its cached kernels with LLVM, and doing so reads much of LLVM's code into memory: about
 50-75 MB of ``libllvmlite.so`` stays resident for the rest of the run (a fifth of a 300-particle run's peak),
@@ -21,6 +23,21 @@ LIBRARY = "libllvmlite"  # the shared object whose mappings are dropped
 REGROWTH = 4 << 20       # file-backed resident bytes regained since the last drop that trigger another
 
 
+def madvise_function():
+    """libc's ``madvise(addr, length, advice)`` (0 on success), or None where it is not available (not Linux,
+    no libc)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        f = libc.madvise
+    except (OSError, AttributeError):
+        return None
+    f.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    f.restype = ctypes.c_int
+    return f
+
+
 def _ranges(pattern: str):
     """(start, end) of this process's mappings whose path contains ``pattern``."""
     with open("/proc/self/maps") as f:
@@ -35,20 +52,12 @@ class CompilerPages:
     """Drops LLVM's resident code pages when they have grown back (call :meth:`check` between updates)."""
 
     def __init__(self, enabled: bool = True, regrowth: int = REGROWTH):
-        self.enabled = bool(enabled) and sys.platform.startswith("linux")
+        self._madvise = madvise_function() if enabled else None
+        self.enabled = self._madvise is not None
         self.regrowth = int(regrowth)
         self.released = 0          # times the pages were dropped
         self._page = os.sysconf("SC_PAGE_SIZE") if self.enabled else 4096
-        self._madvise = None
         self._mark = -1
-        if self.enabled:
-            try:
-                libc = ctypes.CDLL(None, use_errno=True)
-                libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-                libc.madvise.restype = ctypes.c_int
-                self._madvise = libc.madvise
-            except (OSError, AttributeError):
-                self.enabled = False
 
     def _file_resident(self) -> int:
         """Resident bytes backed by files or shared memory (the third field of /proc/self/statm)."""
