@@ -102,6 +102,18 @@ def _state_ref(hits, visits, occ_thr):
     return 2 if r > occ_thr else 1 if r >= occ_thr else 0
 
 
+def _assert_states_follow_counters(g):
+    """Every cell of every tile in use has the state byte of its counters; returns the states seen."""
+    seen = set()
+    for t in np.unique(g.tables[g.tables >= 0]):
+        for a in range(g.tile_size):
+            for b in range(g.tile_size):
+                want = _state_ref(g.pool[t, a, b, HITS], g.pool[t, a, b, VISITS], g.occ_thr)
+                assert g.state[t, a, b] == want, (g.occ_thr, t, a, b)
+                seen.add(want)
+    return seen
+
+
 def test_cell_states_follow_the_counters():
     """Every cell's state byte (what the scan matcher reads) equals the state of its counters after scans into
     several maps, forks (shared tiles copied on the next write) and pool growth, for a threshold that
@@ -120,13 +132,7 @@ def test_cell_states_follow_the_counters():
             integrate_scan(g, [0, 1, 2], poses, np.zeros(3), ranges, angles, model)
             if step % 4 == 3:
                 g.fork([0, 0, 1])
-        seen = set()
-        for t in np.unique(g.tables[g.tables >= 0]):
-            for a in range(g.tile_size):
-                for b in range(g.tile_size):
-                    want = _state_ref(g.pool[t, a, b, HITS], g.pool[t, a, b, VISITS], occ_thr)
-                    assert g.state[t, a, b] == want, (occ_thr, t, a, b)
-                    seen.add(want)
+        seen = _assert_states_follow_counters(g)
         assert seen == {0, 1, 2} if occ_thr == 0.5 else seen >= {0, 2}
 
 
@@ -186,12 +192,7 @@ def test_halved_counters_keep_the_ratio_of_the_unbounded_ones():
         per_period = v[2] / periods
         assert abs(h / vis - v[1] / v[2]) <= (per_period + 2) / 128.0, (c, h, vis, v[1], v[2])
     assert halved > 50
-    st = _state_ref
-    for ty, tx in zip(*np.nonzero(g.tables[0] >= 0)):
-        t = g.tables[0, ty, tx]
-        for a in range(g.tile_size):
-            for b in range(g.tile_size):
-                assert g.state[t, a, b] == st(g.pool[t, a, b, HITS], g.pool[t, a, b, VISITS], g.occ_thr)
+    _assert_states_follow_counters(g)
 
 
 def test_logodds_algebra_matches_the_seeds_formula():
