@@ -651,6 +651,18 @@ class RunJob:
         upd_scans, upd_poses = pf.tree.path(pf.nodes[best])
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
         write_trajectory(self.out_dir, st["stamps"], traj)
+        loops_info = None
+        if cfg.loopClosure:
+            from rbpf.loops import close_loops
+
+            # the filter's own poses stay in trajectory.online.txt; the rest builds on the closed path
+            write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
+            t0 = time.perf_counter()
+            upd = _subset(st["scans"], upd_scans, cfg, self.skip_bad_lines)
+            upd_poses, loops_info = close_loops(upd_poses, upd, cfg.maxRange, cfg.maxUrange)
+            traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
+            write_trajectory(self.out_dir, st["stamps"], traj)
+            pf.times["loops"] = time.perf_counter() - t0
         # the particles' maps are done with (the viewer's last frame reads the paths, not the maps): their memory
         # goes back before the final map and the refinement take theirs
         pf.grids.discard()
@@ -671,7 +683,8 @@ class RunJob:
         if cfg.refineScans:
             # the filter's own poses (the best path, scans between updates composed with odometry) stay
             # beside the refined ones
-            write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
+            if not cfg.loopClosure:
+                write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
             t1 = time.perf_counter()
             # round 1: the final map's own scans against it, the scans between updates composed from them
             # with odometry; round 2: every scan against the final map's scans at their refined poses.
@@ -708,6 +721,7 @@ class RunJob:
                           "longest_run_of_one": run},
             "depletion_warning": depletion,
             "odometry_jumps": st["jumps"],
+            "loop_closure": loops_info,
             "log": self.log, "scans": len(st["stamps"]), "updates": pf.updates, "resamplings": pf.resamplings,
             "particles": pf.n, "best_particle": best,
             "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},

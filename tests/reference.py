@@ -148,3 +148,26 @@ def nearest_occupied_ref(occupied, kernel):
                     if occupied[rr, cc]:
                         out[r, c] = min(out[r, c], math.hypot(rr - r, cc - c))
     return out
+
+
+def best_pose_ref(level0, x0, y0, res, pts, guess, cells, steps, da):
+    """Exhaustive search of the correlative matcher's window: every translation of ``cells`` cells and every
+    angle of ``steps`` steps round ``guess``, scored by the mean of ``level0`` at the points' cells."""
+    h, w = level0.shape
+    best = (-1.0, 0.0, 0.0, 0.0)
+    for a in range(-steps, steps + 1):
+        th = guess[2] + a * da
+        c, s = math.cos(th), math.sin(th)
+        for di in range(-cells, cells + 1):
+            for dj in range(-cells, cells + 1):
+                x, y = guess[0] + dj * res, guess[1] + di * res
+                total = 0
+                for px, py in pts:
+                    j = math.floor((x + c * px - s * py - x0) / res)
+                    i = math.floor((y + s * px + c * py - y0) / res)
+                    if 0 <= i < h and 0 <= j < w:
+                        total += int(level0[i, j])
+                score = total / (255.0 * len(pts))
+                if score > best[0]:
+                    best = (score, x, y, th)
+    return best
