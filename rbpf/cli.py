@@ -54,6 +54,12 @@ def _common_log(p: argparse.ArgumentParser) -> None:
                    help="ROS bags: the Odometry topic (default: the bag's only one, else /tf odom -> base)")
 
 
+def _report_ranges(m) -> None:
+    r = m.get("ranges") or {}
+    if r.get("why") and r["why"] != "set by the configuration":
+        print(f"ranges: {r['why']}", file=sys.stderr)
+
+
 def cmd_map(args) -> int:
     from rbpf.pipeline import MapJob
 
@@ -62,6 +68,7 @@ def cmd_map(args) -> int:
         cfg = cfg.replace(delta=args.resolution)
     m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines).run()
     _report_skipped(m)
+    _report_ranges(m)
     print(f"map: {m['scans_integrated']} scans -> {args.out}/map.pgm ({m['map']['width']}x{m['map']['height']} "
           f"cells of {cfg.delta} m), {m['wall_s']:.1f} s")
     return 0
@@ -84,6 +91,7 @@ def cmd_run(args) -> int:
         m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop, visualizer=viz,
                    checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).run()
     _report_skipped(m)
+    _report_ranges(m)
     for j in m.get("odometry_jumps", []):
         print(f"warning: odometry jumped {j['metres']:.1f} m at {m['log']}:{j['line']} (scan {j['stamp']}); "
               f"the jump was cut out and the filter re-localised", file=sys.stderr)

@@ -10,7 +10,7 @@ import numpy as np
 from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.pages import CompilerPages
-from rbpf.logs import open_log, range_limits
+from rbpf.logs import open_log, range_choice
 from rbpf.odometry import odometry_stream
 from rbpf.poses import compose, inverse, relative_many, wrap
 
@@ -25,21 +25,24 @@ def resolve_log(log) -> str:
     return os.fspath(log) if log else sample_log_path()
 
 
-def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False) -> Config:
+def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False, notes: list | None = None) -> Config:
     """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry alone
     and the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise. ``fused`` keeps the
     wheel noise: where the registration is rejected its increment is the wheels', and where it is accepted it
     can still be off by more than the narrow noise allows (fr079, 30 particles: 0.35 m with the narrow noise,
-    0.039 m with the wheel noise)."""
+    0.039 m with the wheel noise). What the log's ranges gave, and why, is appended to ``notes``."""
     from rbpf.odometry import KISS_MOTION_NOISE, wheel_motion_noise
 
     if cfg.odometry == "kiss-icp" and all(getattr(cfg, k) == v for k, v in wheel_motion_noise().items()):
         cfg = cfg.replace(**KISS_MOTION_NOISE)
     if cfg.maxRange is not None and cfg.maxUrange is not None:
         return cfg
-    mr, mu = range_limits(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())
+    mr, mu, why = range_choice(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())
     max_range = cfg.maxRange if cfg.maxRange is not None else mr
     max_urange = cfg.maxUrange if cfg.maxUrange is not None else min(mu, max_range)
+    if notes is not None:
+        notes.append(why + ("" if cfg.maxRange is None and cfg.maxUrange is None else
+                            f" (the configuration sets {'maxRange' if cfg.maxRange is not None else 'maxUrange'})"))
     return cfg.replace(maxRange=float(max_range), maxUrange=float(max_urange))
 
 
@@ -67,7 +70,8 @@ class MapJob:
 
         ensure_dir(self.out_dir)
         t0 = time.perf_counter()
-        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines)
+        self.range_notes = []
+        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
         grids, stats, n = self._integrate()
         return self._write(grids, stats, n, time.perf_counter() - t0)
 
@@ -122,7 +126,9 @@ class MapJob:
         write_text(os.path.join(self.out_dir, "config.toml"), self.cfg.to_toml())
         metrics = {"log": self.log, "poses": self.poses, "scans_integrated": n, "read": stats.as_dict(),
                    "map": info, "map_quality": map_quality(prob), "wall_s": wall,
-                   "tiles": grids.tiles_in_use, "map_bytes": grids.nbytes_in_use()}
+                   "tiles": grids.tiles_in_use, "map_bytes": grids.nbytes_in_use(),
+                   "ranges": {"maxRange": self.cfg.maxRange, "maxUrange": self.cfg.maxUrange,
+                              "why": "; ".join(self.range_notes) or "set by the configuration"}}
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
 
@@ -536,7 +542,8 @@ class RunJob:
 
         ensure_dir(self.out_dir)
         t0 = time.perf_counter()
-        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines)
+        self.range_notes = []
+        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
         try:
             state = self._filter()
             t1 = time.perf_counter()
@@ -722,6 +729,8 @@ class RunJob:
             "depletion_warning": depletion,
             "odometry_jumps": st["jumps"],
             "loop_closure": loops_info,
+            "ranges": {"maxRange": cfg.maxRange, "maxUrange": cfg.maxUrange,
+                       "why": "; ".join(self.range_notes) or "set by the configuration"},
             "log": self.log, "scans": len(st["stamps"]), "updates": pf.updates, "resamplings": pf.resamplings,
             "particles": pf.n, "best_particle": best,
             "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},

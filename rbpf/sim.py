@@ -47,6 +47,9 @@ class SimConfig:
     delta: float = 0.05
     t0: float = 1000.0
     offset: tuple = (0.0, 0.0)           # shift of the whole world (walls at whole metres lie on cell edges)
+    robotlaser: bool = False             # write ROBOTLASER1 lines even for a 180-degree laser
+    range_field: float | None = None     # the max_range field of ROBOTLASER1 lines (default max_range)
+    no_return_codes: tuple = (NO_RETURN,)   # a no-return reading is one of these, drawn at random
 
 
 def world_segments(offset=(0.0, 0.0)) -> np.ndarray:
@@ -151,7 +154,9 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
     gt_lines, stamps, gt_poses = [], [], []
     observed = set()
     is_flaser = (abs(cfg.fov_deg - 180.0) < 1e-9 and cfg.increment_sign == 1 and cfg.angle_min_deg is None
-                 and n % 2 == 1)
+                 and n % 2 == 1 and not cfg.robotlaser)
+    field = cfg.max_range if cfg.range_field is None else cfg.range_field
+    codes = np.asarray(cfg.no_return_codes, dtype=np.float64)
     with opener(log_path) as f:
         f.write("# rbpf simulator log\n# message formats: PARAM ODOM FLASER ROBOTLASER1\n")
         f.write(f"PARAM robot_frontlaser_offset {mount[0]:.6f} nohost 0\n")
@@ -169,8 +174,8 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             for i, j in zip(np.floor(ex / cfg.delta).astype(int), np.floor(ey / cfg.delta).astype(int)):
                 observed.add((i, j))
             r = r_true + rng.normal(0, cfg.range_noise, n)
-            r[~hit] = NO_RETURN
-            r[rng.random(n) < cfg.dropout] = NO_RETURN
+            miss = ~hit | (rng.random(n) < cfg.dropout)
+            r[miss] = codes[rng.integers(0, codes.size, int(miss.sum()))] if codes.size > 1 else codes[0]
             ts = f"{t + 0.0005:.6f}"
             lo = compose(odom[k], mount)
             rtxt = " ".join(f"{v:.3f}" for v in r)
@@ -179,7 +184,7 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
                         f"{odom[k,2]:.6f} {ts} sim {t - cfg.t0:.6f}\n")
             else:
                 res = cfg.increment_sign * step
-                f.write(f"ROBOTLASER1 0 {amin:.9f} {fov:.9f} {res:.9f} {cfg.max_range:.3f} 0.01 0 {n} {rtxt} 0 "
+                f.write(f"ROBOTLASER1 0 {amin:.9f} {fov:.9f} {res:.9f} {field:.3f} 0.01 0 {n} {rtxt} 0 "
                         f"{lo[0]:.6f} {lo[1]:.6f} {lo[2]:.6f} {odom[k,0]:.6f} {odom[k,1]:.6f} {odom[k,2]:.6f} "
                         f"0 0 1 1 0 {ts} sim {t - cfg.t0:.6f}\n")
             stamps.append(ts)

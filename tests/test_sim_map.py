@@ -62,3 +62,26 @@ def test_ground_truth_map_holds_the_walls(sim_exact):
     prob, origin, res = read_map(sim_exact / "ground_truth_map.yaml")
     gt = wall_cells(np.loadtxt(sim_exact / "walls.txt"), origin, res, prob.shape)
     np.testing.assert_array_equal(prob > 0.5, gt)
+
+
+def test_logger_with_no_return_codes_beside_its_stated_maximum(tmp_path):
+    """A ROBOTLASER1 logger whose max_range field (81.9) lies between its two no-return codes (81.83, 81.91),
+    12 % of readings no-returns, real readings under 30 m: the codes are no-returns (not walls 80 m out), the
+    rays are cut near the real readings' reach, and the map holds the walls."""
+    import json
+
+    from rbpf.logs import range_choice
+    from rbpf.sim import SimConfig, simulate
+
+    sim = tmp_path / "sim"
+    simulate(sim, SimConfig(seed=11, loops=1, robotlaser=True, range_field=81.9, no_return_codes=(81.83, 81.91),
+                            dropout=0.12, odom_noise=False))
+    max_range, max_urange, why = range_choice(sim / "sim.clf")
+    assert abs(max_range - 81.83) < 1e-3 and max_urange <= 30.0, why
+    out = tmp_path / "map"
+    assert main(["map", str(sim / "sim.clf"), "--out", str(out), "--poses", str(sim / "ground_truth.txt")]) == 0
+    precision, recall = precision_recall(out / "map.yaml", sim)
+    assert precision >= 0.95 and recall >= 0.95, (precision, recall)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["ranges"]["maxUrange"] == max_urange and "no-return code" in m["ranges"]["why"]
+    assert m["map"]["width"] * 0.05 < 2 * 24 + 2 * max_urange

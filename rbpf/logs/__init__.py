@@ -8,7 +8,7 @@ import numpy as np
 
 from rbpf.logs.scan import Scan
 
-__all__ = ["Scan", "open_log", "range_limits"]
+__all__ = ["Scan", "open_log", "range_choice", "range_limits"]
 
 
 def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", scan_topic: str = "",
@@ -31,13 +31,28 @@ def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", s
     return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source, reverse_fix=reverse_fix)
 
 
-def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, **source):
-    """(maxRange, maxUrange) read off the first ``head_scans`` scans of a log.
+NO_RETURN_SHARE = 1e-3    # a value this share of the readings repeat is a candidate no-return code
+NO_RETURN_GAP = 1e-3      # ... when fewer than this share of the readings lie between it and the top code
+TAIL_GAP = 5.0            # m: real readings beyond a gap this wide ...
+TAIL_SHARE = 1e-4         # ... that fewer than this share of them pass are strays, not the laser's reach
 
-    maxRange: the laser's stated maximum (ROBOTLASER), else the "no return" value when one value repeats
-    at the top of the readings (81.83, 81.91, 50.0, 32.767 are all seen; a few stray readings above it do not
-    count), else just above the largest reading.
-    maxUrange: the largest real reading below maxRange, rounded up to the next metre, capped at maxRange.
+
+def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, **source):
+    """(maxRange, maxUrange) read off the first ``head_scans`` scans of a log; :func:`range_choice` says how."""
+    mr, mu, _ = range_choice(path, skip_bad_lines=skip_bad_lines, head_scans=head_scans, **source)
+    return mr, mu
+
+
+def range_choice(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, **source):
+    """(maxRange, maxUrange, why) from the first ``head_scans`` scans of a log.
+
+    maxRange: the lowest "no return" code, a value that repeats often (``NO_RETURN_SHARE`` of the readings or
+    more) at the top of the readings, with next to nothing between it and the highest one (81.83, 81.91, 50.0,
+    32.767 are all seen, and one logger writes two codes beside a stated maximum between them); else the
+    laser's stated maximum (ROBOTLASER); else just above the largest reading. A stated maximum above the
+    lowest code is lowered to it: readings at the code are no-returns, not walls 80 m away.
+    maxUrange: the largest real reading below maxRange, rounded up to the next metre, leaving out strays
+    beyond a gap of ``TAIL_GAP`` m that fewer than ``TAIL_SHARE`` of the real readings pass.
     """
     reader = open_log(path, skip_bad_lines=skip_bad_lines, **source)
     tops = []
@@ -51,21 +66,52 @@ def range_limits(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, 
         if k + 1 >= head_scans:
             break
     if not tops:
-        return 80.0, 80.0
+        return 80.0, 80.0, "no readings in the log's first scans: 80 m"
     allr = np.concatenate(tops)
-    if stated:
+    code = _no_return_code(allr)
+    if code is not None and (not stated or code <= float(np.median(stated))):
+        max_range = code
+        why = f"maxRange {max_range:g} m: the log's no-return code ({np.mean(allr >= code - 1e-3):.1%} of readings)"
+    elif stated:
         max_range = float(np.median(stated))
+        why = f"maxRange {max_range:g} m: the laser's stated maximum"
     else:
-        top = float(allr.max())
-        frac = np.mean(allr >= top - 1e-3)
-        max_range = top if frac >= 1e-3 else top + 0.01
-        if frac < 1e-3:
-            # a few stray readings far beyond the laser's reach must not hide its no-return value: the largest
-            # value that repeats often (>= 0.5 % of the readings) with almost nothing (< 0.1 %) above it
-            vals, counts = np.unique(allr, return_counts=True)
-            often = np.nonzero(counts >= 0.005 * allr.size)[0]
-            if often.size and counts[often[-1] + 1:].sum() < 1e-3 * allr.size:
-                max_range = float(vals[often[-1]])
-    real = allr[allr < max_range - 1e-3]
-    max_urange = min(max_range, float(math.ceil(real.max()))) if real.size else max_range
-    return max_range, max_urange
+        max_range = float(allr.max()) + 0.01
+        why = f"maxRange {max_range:g} m: above the largest reading (no no-return code)"
+    real = np.sort(allr[allr < max_range - 1e-3])
+    if not real.size:
+        return max_range, max_range, why + f"; maxUrange {max_range:g} m: no real reading"
+    top = _tail_cut(real)
+    max_urange = min(max_range, float(math.ceil(top)))
+    why += f"; maxUrange {max_urange:g} m: the largest real reading ({top:g} m) rounded up"
+    if top < real[-1]:
+        why += f", {real.size - np.searchsorted(real, top, side='right')} stray readings up to {real[-1]:g} m left out"
+    return max_range, max_urange, why
+
+
+def _no_return_code(readings):
+    """The lowest of the frequent values at the top of the readings, or None."""
+    vals, counts = np.unique(readings, return_counts=True)
+    frequent = np.nonzero(counts >= NO_RETURN_SHARE * readings.size)[0]
+    if not frequent.size:
+        return None
+    k = frequent[-1]
+    if counts[k + 1:].sum() >= NO_RETURN_GAP * readings.size:      # the top value is no code: readings above it
+        return None
+    lowest = k
+    for f in frequent[::-1][1:]:
+        between = counts[f + 1:lowest].sum()
+        if between >= NO_RETURN_GAP * readings.size or vals[lowest] - vals[f] > 1.0:
+            break
+        lowest = f
+    return float(vals[lowest])
+
+
+def _tail_cut(real):
+    """The largest of the sorted real readings, strays beyond a wide gap at the very top left out."""
+    few = max(1, int(TAIL_SHARE * real.size))
+    gaps = np.diff(real[-few - 1:])
+    wide = np.nonzero(gaps > TAIL_GAP)[0]
+    if not wide.size:
+        return float(real[-1])
+    return float(real[-few - 1:][wide[0]])
