@@ -47,17 +47,39 @@ class SimConfig:
     delta: float = 0.05
     t0: float = 1000.0
     offset: tuple = (0.0, 0.0)           # shift of the whole world (walls at whole metres lie on cell edges)
+    world: str = "ring"                  # "ring", "corridor" (a 60 m loop of plain 2 m corridors), "hall" (40 x 30 m)
     robotlaser: bool = False             # write ROBOTLASER1 lines even for a 180-degree laser
     range_field: float | None = None     # the max_range field of ROBOTLASER1 lines (default max_range)
     no_return_codes: tuple = (NO_RETURN,)   # a no-return reading is one of these, drawn at random
 
 
-def world_segments(offset=(0.0, 0.0)) -> np.ndarray:
-    """A ring corridor round a central block with pillars and wall stubs (metres), shifted by ``offset``."""
+WAYPOINTS = {
+    "ring": [(3.0, 2.5), (21.0, 2.5), (21.0, 13.5), (3.0, 13.5)],
+    "corridor": [(1.0, 1.0), (59.0, 1.0), (59.0, 11.0), (1.0, 11.0)],
+    "hall": [(5.0, 5.0), (35.0, 5.0), (35.0, 25.0), (5.0, 25.0)],
+}
+
+
+def world_segments(offset=(0.0, 0.0), world: str = "ring") -> np.ndarray:
+    """The walls (metres) of ``world``, shifted by ``offset``: "ring", a ring corridor round a central block
+    with pillars and wall stubs; "corridor", a 60 x 12 m loop of 2 m corridors with nothing on their walls (the
+    matcher cannot tell where along a corridor it is); "hall", a 40 x 30 m hall with six pillars."""
     segs = []
 
     def box(x0, y0, x1, y1):
         segs.extend([(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)])
+
+    if world == "corridor":
+        box(0.0, 0.0, 60.0, 12.0)
+        box(2.0, 2.0, 58.0, 10.0)
+        return _shifted(segs, offset)
+    if world == "hall":
+        box(0.0, 0.0, 40.0, 30.0)
+        for cx, cy in ((12.0, 12.0), (28.0, 12.0), (12.0, 18.0), (28.0, 18.0), (20.0, 9.0), (20.0, 21.0)):
+            box(cx - 0.3, cy - 0.3, cx + 0.3, cy + 0.3)
+        return _shifted(segs, offset)
+    if world != "ring":
+        raise ValueError(f"unknown world {world!r}: 'ring', 'corridor' or 'hall'")
 
     box(0.0, 0.0, 24.0, 16.0)
     box(6.0, 5.0, 18.0, 11.0)
@@ -72,6 +94,10 @@ def world_segments(offset=(0.0, 0.0)) -> np.ndarray:
     for x in (8.0, 12.0, 16.0):                # niches in the central block
         segs.append((x, 5.0, x, 4.4))
         segs.append((x + 1.0, 11.0, x + 1.0, 11.6))
+    return _shifted(segs, offset)
+
+
+def _shifted(segs, offset):
     segs = np.array(segs, dtype=np.float64) + np.array([offset[0], offset[1], offset[0], offset[1]])
     return np.round(segs, 4)   # exactly what walls.txt holds
 
@@ -97,7 +123,7 @@ def raycast(segs: np.ndarray, ox: float, oy: float, dirs: np.ndarray, max_range:
 def _path(cfg: SimConfig):
     """True poses at the odometry rate: drive round the ring, turning in place at the corners."""
     ox, oy = cfg.offset
-    wps = [(3.0 + ox, 2.5 + oy), (21.0 + ox, 2.5 + oy), (21.0 + ox, 13.5 + oy), (3.0 + ox, 13.5 + oy)]
+    wps = [(x + ox, y + oy) for x, y in WAYPOINTS[cfg.world]]
     dt = 1.0 / cfg.odom_hz
     x, y, th = wps[0][0], wps[0][1], 0.0
     poses = [(x, y, th)]
@@ -125,7 +151,7 @@ def _path(cfg: SimConfig):
 def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> dict:
     rng = np.random.default_rng(cfg.seed)
     os.makedirs(out_dir, exist_ok=True)
-    segs = world_segments(cfg.offset)
+    segs = world_segments(cfg.offset, cfg.world)
     truth = _path(cfg)
     # odometry: integrate the true increments with drift and noise
     odom = np.empty_like(truth)
