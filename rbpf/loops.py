@@ -5,13 +5,17 @@ metres the true hypothesis may be gone before the loop closes, and the map then 
 back end takes the best path and, walking along it, matches each stretch of scans (the query: the last
 ``QUERY_PATH`` metres of scans, in the frame of the newest) against local maps of the path's earlier stretches
 (``SUBMAP_PATH`` metres of scans round a centre node) that lie within the current pose uncertainty: a window
-that grows with the distance driven since the last closure (``DRIFT`` of it, at most ``MAX_WINDOW`` m). The
+that grows with the path between the two, closures counting as none (``DRIFT`` of it, at most ``MAX_WINDOW`` m). The
 match is a correlative search by branch and bound (:mod:`scanmatch.correlative`), exact on its 5 cm grid. A
-match counts as a loop closure when it explains the query well (``MIN_SCORE``) and unambiguously: no pose
-``AMBIGUITY_SHIFT`` m away explains it nearly as well (``AMBIGUITY``), which rejects the slide along a plain
-corridor. Each closure is an edge of the pose graph, beside the edges between consecutive updates that say
-what the filter measured; the graph is solved (:mod:`rbpf.posegraph`) after every new closure, so that the
-search goes on from corrected poses, and at the end closures whose residual stays large are dropped as wrong.
+match counts when it explains the query well (``MIN_SCORE``) and unambiguously: no pose ``AMBIGUITY_SHIFT`` m
+away explains it nearly as well (``AMBIGUITY``), which rejects the slide along a plain corridor, and, for a
+match far from the estimate, the estimate itself does not explain it nearly as well either (an alias of a
+repeating corridor). It becomes a loop closure only when a second, independent query (one sharing none of
+its scans) implies the same correction of the estimate. Each closure is an edge of the pose graph, beside the
+edges between consecutive updates that say what the filter measured; the graph is solved
+(:mod:`rbpf.posegraph`) after every new closure, so that the search goes on from corrected poses; closures
+the graph cannot satisfy beside those it holds are taken out again, and at the end closures whose residual
+stays large are dropped.
 """
 
 from __future__ import annotations
@@ -28,11 +32,11 @@ from scanmatch import correlative as cm
 RES = 0.05              # m, the search's cell
 SIGMA = 0.10            # m, the likelihood field's standard deviation
 DEPTH = 8               # the branch and bound's coarsest blocks: up to 2^DEPTH cells (12.8 m)
-SUBMAP_PATH = 8.0       # m of path on each side of a submap's centre
+SUBMAP_PATH = 10.0      # m of path on each side of a submap's centre
 SUBMAP_STEP = 2.0       # m of path between submap centres
-QUERY_PATH = 4.0        # m of path the query's scans span
+QUERY_PATH = 10.0       # m of path the query's scans span
 QUERY_STEP = 2.0        # m of path between queries
-MIN_SEPARATION = 20.0   # m of path between a query and a submap it may close with
+MIN_SEPARATION = 30.0   # m of path between a query and a submap it may close with
 MIN_WINDOW = 1.0        # m, the search window's half width between poses the graph holds together
 DRIFT = 0.15            # the window's growth per metre of path between them (closures count as none)
 MAX_WINDOW = 60.0       # m
@@ -101,6 +105,7 @@ class LoopCloser:
         self.closures = []       # (query node, centre node, edge index, score)
         self.pending = []        # matches waiting for a confirmation: (query, centre, z, score, correction)
         self.tried = 0
+        self.rejected = 0        # queries whose closures the graph could not take
 
     def _spaced(self, step):
         out, nxt = [], 0.0
@@ -142,8 +147,9 @@ class LoopCloser:
             if self.dist[i] < next_query:
                 continue
             next_query = self.dist[i] + QUERY_STEP
+            before = len(self.closures)
             if self._query(i):
-                self.graph.optimize()
+                self._solve_or_undo(before)
         self._drop_outliers()
         return self.graph.poses
 
@@ -178,7 +184,9 @@ class LoopCloser:
         ok = d <= half + SUBMAP_PATH
         if not ok.any():
             return False
-        order = np.nonzero(ok)[0][np.argsort(d[ok])]
+        # the likeliest first: nearest in units of the window (a far place the graph knows little about
+        # before a near one it holds tightly)
+        order = np.nonzero(ok)[0][np.argsort(d[ok] / half[ok])]
         # one candidate per visit: centres more than a submap apart along the path
         chosen = []
         for o in order:
@@ -201,6 +209,9 @@ class LoopCloser:
             x, y, t, score = cm.match(pyr, query, guess, float(half[o]), float(half_t[o]), MIN_SCORE)
             if score < MIN_SCORE or self._ambiguous(pyr, query, (x, y, t), score):
                 continue
+            if math.hypot(x - guess[0], y - guess[1]) > AMBIGUITY_SHIFT and \
+                    self._local_best(pyr, query, guess) >= AMBIGUITY * score:
+                continue       # the estimate explains the query nearly as well: the far match is an alias
             z = np.array([x, y, t])
             found |= self._confirm(i, c, z, score)
         return found
@@ -214,8 +225,8 @@ class LoopCloser:
         self.pending = [m for m in self.pending if self.dist[i] - self.dist[m[0]] <= CONFIRM_PATH]
         ok = False
         for m in self.pending:
-            if m[0] == i:
-                continue
+            if self.dist[i] - self.dist[m[0]] < QUERY_PATH:
+                continue       # the queries share scans: no independent confirmation
             d = relative(m[4], corr)
             # the two corrections compared where they act: at the query's position
             moved = np.hypot(*(compose(m[4], p[i])[:2] - compose(corr, p[i])[:2]))
@@ -233,6 +244,11 @@ class LoopCloser:
         e = self.graph.add(c, i, z, LOOP_SIGMA)
         self.closures.append((i, c, e, score))
 
+    def _local_best(self, pyr, query, pose) -> float:
+        pts = np.ascontiguousarray(query.T)
+        return cm.branch_and_bound(pyr.levels, cm.geometry(pyr), pts, np.asarray(pose, dtype=np.float64),
+                                   _LOCAL_WINDOW, 0.0)[3]
+
     def _ambiguous(self, pyr, query, pose, score) -> bool:
         ang = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
         shifts = np.zeros((16, 3))
@@ -248,6 +264,24 @@ class LoopCloser:
             best = max(best, s)
         return best >= AMBIGUITY * score
 
+    def _solve_or_undo(self, before: int) -> None:
+        """Solve with the new closures; where the graph cannot satisfy them beside the closures it holds (a
+        closure left more than OUTLIER_CHI of its standard deviations off), they are taken out again."""
+        keep = self.graph.poses.copy()
+        self.graph.optimize()
+        r = self.graph.residuals()
+        if all(np.linalg.norm(r[e]) <= OUTLIER_CHI for _, _, e, _ in self.closures):
+            return
+        self.graph.remove([c[2] for c in self.closures[before:]])
+        self.closures = self.closures[:before]
+        self.graph.poses = keep
+        self.rejected += 1
+
+    def _reindex(self) -> None:
+        """Edge indices of the closures after edges were removed: loop edges follow the chain's in order."""
+        first = self.n - 1
+        self.closures = [(i, c, first + k, s) for k, (i, c, _, s) in enumerate(self.closures)]
+
     def _drop_outliers(self) -> None:
         while self.closures:
             r = self.graph.residuals()
@@ -255,14 +289,14 @@ class LoopCloser:
             if not bad:
                 return
             worst = max(bad, key=lambda k: np.linalg.norm(r[self.closures[k][2]]))
-            e = self.closures[worst][2]
-            self.graph.remove([e])
-            self.closures = [(i, c, (ee - 1 if ee > e else ee), s)
-                             for k, (i, c, ee, s) in enumerate(self.closures) if k != worst]
+            self.graph.remove([self.closures[worst][2]])
+            del self.closures[worst]
+            self._reindex()
             self.graph.optimize()
 
 
 _SMALL_WINDOW = np.array([4.0, 4.0, 0.005, 2.0])   # 20 cm and 20 mrad round a shifted pose
+_LOCAL_WINDOW = np.array([10.0, 10.0, 0.005, 3.0])  # 50 cm and 50 mrad round the estimate
 
 
 def close_loops(update_poses, scans, max_range, max_urange):
@@ -270,7 +304,7 @@ def close_loops(update_poses, scans, max_range, max_urange):
     pts = [robot_points(s.ranges, s.angles, s.laser_pose, max_range, max_urange) for s in scans]
     lc = LoopCloser(np.asarray(update_poses, dtype=np.float64), pts)
     poses = lc.run()
-    info = {"closures": len(lc.closures), "tried": lc.tried,
+    info = {"closures": len(lc.closures), "tried": lc.tried, "rejected": lc.rejected,
             "max_correction_m": float(np.hypot(*(poses[:, :2] - update_poses[:, :2]).T).max())
             if len(poses) else 0.0}
     return poses, info
