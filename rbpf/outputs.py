@@ -39,11 +39,19 @@ def atomic_open(path, mode="w"):
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())      # mkstemp's 0600 would keep map_server (another user) out
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and setting it back, the only portable way)."""
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
 
 
 def write_text(path, text: str) -> None:
