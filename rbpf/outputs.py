@@ -27,6 +27,22 @@ def ensure_dir(path) -> str:
 
 
 @contextlib.contextmanager
+def output_dir(path):
+    """The output folder for the duration of a job: created if missing, and removed again if the job fails
+    before it wrote anything there."""
+    p = os.fspath(path)
+    existed = os.path.isdir(p)
+    ensure_dir(p)
+    try:
+        yield p
+    except BaseException:
+        if not existed:
+            with contextlib.suppress(OSError):
+                os.rmdir(p)          # only an empty folder goes
+        raise
+
+
+@contextlib.contextmanager
 def atomic_open(path, mode="w"):
     """Open a temporary file beside ``path``; on success it replaces ``path`` in one rename."""
     d = os.path.dirname(os.path.abspath(path))

@@ -66,14 +66,14 @@ class MapJob:
         self.cfg = cfg
 
     def run(self) -> dict:
-        from rbpf.outputs import ensure_dir
+        from rbpf.outputs import output_dir
 
-        ensure_dir(self.out_dir)
-        t0 = time.perf_counter()
-        self.range_notes = []
-        self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
-        grids, stats, n = self._integrate()
-        return self._write(grids, stats, n, time.perf_counter() - t0)
+        with output_dir(self.out_dir):
+            t0 = time.perf_counter()
+            self.range_notes = []
+            self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
+            grids, stats, n = self._integrate()
+            return self._write(grids, stats, n, time.perf_counter() - t0)
 
     def _trajectory(self):
         if self.poses == "odometry":
@@ -538,9 +538,12 @@ class RunJob:
         self.viz = visualizer
 
     def run(self) -> dict:
-        from rbpf.outputs import ensure_dir
+        from rbpf.outputs import output_dir
 
-        ensure_dir(self.out_dir)
+        with output_dir(self.out_dir):
+            return self._run()
+
+    def _run(self) -> dict:
         t0 = time.perf_counter()
         self.range_notes = []
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)

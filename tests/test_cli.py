@@ -86,3 +86,15 @@ def test_outputs_follow_the_umask(tmp_path):
         os.umask(old)
     assert stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode) == 0o644
     assert stat.S_IMODE(os.stat(tmp_path / "b.txt").st_mode) == 0o600
+
+
+def test_a_run_failing_on_line_one_leaves_no_folder(tmp_path):
+    bad = tmp_path / "bad.clf"
+    bad.write_text("FLASER 3 1.0 oops 1.0 0 0 0 0 0 0 1.0 host 1.0\n")
+    out = tmp_path / "out"
+    assert main(["run", str(bad), "--out", str(out)]) == 2
+    assert not out.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    assert main(["run", str(bad), "--out", str(kept)]) == 2
+    assert kept.is_dir()                 # a folder the user made stays
