@@ -293,9 +293,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _unknown_options(parser, args, extras) -> str:
+    """argparse's complaint about unknown arguments, with the nearest option of the command for each."""
+    import difflib
+
+    sub = parser
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction) and getattr(args, "command", None) in a.choices:
+            sub = a.choices[args.command]
+    known = [o for o in sub._option_string_actions if o.startswith("--")]
+    parts = []
+    for x in extras:
+        if x.startswith("-"):
+            near = difflib.get_close_matches(x.split("=")[0], known, n=1, cutoff=0.6)
+            parts.append(f"{x} (did you mean {near[0]}?)" if near else x)
+        else:
+            parts.append(x)
+    return f"{sub.prog}: error: unrecognized arguments: {' '.join(parts)}"
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        print(_unknown_options(parser, args, extras), file=sys.stderr)
+        return 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

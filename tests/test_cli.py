@@ -98,3 +98,11 @@ def test_a_run_failing_on_line_one_leaves_no_folder(tmp_path):
     kept.mkdir()
     assert main(["run", str(bad), "--out", str(kept)]) == 2
     assert kept.is_dir()                 # a folder the user made stays
+
+
+def test_a_mistyped_option_names_the_nearest(capsys):
+    assert main(["run", "--partcles", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "--partcles" in err and "did you mean --particles?" in err
+    assert main(["map", "--out", "x", "--resolutoin", "0.1"]) == 2
+    assert "did you mean --resolution?" in capsys.readouterr().err
