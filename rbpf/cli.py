@@ -201,7 +201,7 @@ def cmd_simulate(args) -> int:
     from rbpf.sim import SimConfig, simulate
 
     sc = SimConfig(seed=args.seed, loops=args.loops, beams=args.beams, fov_deg=args.fov,
-                   odom_noise=not args.exact_odometry)
+                   odom_noise=not args.exact_odometry, world=args.world)
     info = simulate(args.out, sc, gzip_log=args.gzip)
     print(f"simulate: {info['scans']} scans -> {info['log']}")
     return 0
@@ -287,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--loops", type=int, default=2, help="times round the loop")
     s.add_argument("--beams", type=int, default=181)
     s.add_argument("--fov", type=float, default=180.0, help="field of view (degrees)")
+    s.add_argument("--world", default="ring", choices=["ring", "corridor", "hall"],
+                   help="ring: a ring corridor with pillars (24 x 16 m); corridor: a 60 x 12 m loop of plain 2 m "
+                   "corridors; hall: a 40 x 30 m hall with six pillars")
     s.add_argument("--exact-odometry", action="store_true", help="odometry equal to the ground truth")
     s.add_argument("--gzip", action="store_true", help="write the log gzipped")
     s.set_defaults(func=cmd_simulate)
