@@ -31,8 +31,9 @@ def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", s
     return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source, reverse_fix=reverse_fix)
 
 
-NO_RETURN_SHARE = 1e-3    # a value this share of the readings repeat is a candidate no-return code
-NO_RETURN_GAP = 1e-3      # ... when fewer than this share of the readings lie between it and the top code
+TOP_SHARE = 1e-3          # the largest reading, repeated by this share of the readings, is a no-return code
+NO_RETURN_SHARE = 5e-3    # a value below it repeated by this share is a candidate code ...
+NO_RETURN_GAP = 1e-3      # ... when fewer than this share of the readings lie between it and the codes above
 TAIL_GAP = 5.0            # m: real readings beyond a gap this wide ...
 TAIL_SHARE = 1e-4         # ... that fewer than this share of them pass are strays, not the laser's reach
 
@@ -90,18 +91,22 @@ def range_choice(path, *, skip_bad_lines: bool = False, head_scans: int = 1000, 
 
 
 def _no_return_code(readings):
-    """The lowest of the frequent values at the top of the readings, or None."""
+    """The lowest no-return code: the top value when it repeats (TOP_SHARE of the readings or more), else the
+    largest value that repeats often (NO_RETURN_SHARE) with next to nothing (NO_RETURN_GAP) above it; then
+    down through frequent values within a metre with next to nothing between. None when there is none."""
     vals, counts = np.unique(readings, return_counts=True)
-    frequent = np.nonzero(counts >= NO_RETURN_SHARE * readings.size)[0]
-    if not frequent.size:
+    n = readings.size
+    frequent = np.nonzero(counts >= NO_RETURN_SHARE * n)[0]
+    if counts[-1] >= TOP_SHARE * n:
+        lowest = vals.size - 1
+    elif frequent.size and counts[frequent[-1] + 1:].sum() < NO_RETURN_GAP * n:
+        lowest = frequent[-1]
+    else:
         return None
-    k = frequent[-1]
-    if counts[k + 1:].sum() >= NO_RETURN_GAP * readings.size:      # the top value is no code: readings above it
-        return None
-    lowest = k
-    for f in frequent[::-1][1:]:
-        between = counts[f + 1:lowest].sum()
-        if between >= NO_RETURN_GAP * readings.size or vals[lowest] - vals[f] > 1.0:
+    for f in frequent[::-1]:
+        if f >= lowest:
+            continue
+        if counts[f + 1:lowest].sum() >= NO_RETURN_GAP * n or vals[lowest] - vals[f] > 1.0:
             break
         lowest = f
     return float(vals[lowest])
