@@ -89,7 +89,7 @@ class Config:
     refineScans: bool = True            # trajectory.txt: every scan matched against the final map from its
                                         # composed pose, then against the map of all scans at their refined
                                         # poses (the composed poses: trajectory.online.txt)
-    loopClosure: bool = False           # the best path's updates as a pose graph, closed where the robot returns
+    loopClosure: bool = True            # the best path's updates as a pose graph, closed where the robot returns
                                         # (rbpf.loops), before the final map and the refinement
     tileShift: int = 5                  # tiles of 2**tileShift cells a side
     # motion input

@@ -48,6 +48,10 @@ VOXEL = 0.10            # m, points thinned to one per cell of this size
 MIN_SCORE = 0.60        # mean likelihood of the query's points at the match
 AGREE_XY = 0.5          # m: two matches confirm each other when the corrections they imply agree this well,
 AGREE_THETA = 0.05      # rad
+AGREE_XY_FINE = 0.25    # m: a match this close to the estimate ...
+AGREE_THETA_FINE = 0.035  # rad: ... confirms it, and the closure holds the estimate: corrections this small
+                          # are the refinement's (it climbs every scan against the final map from where the
+                          # graph leaves it), and the match's own error would otherwise bend a right estimate
 CONFIRM_PATH = 12.0     # m of path within which a match waits for its confirmation
 AMBIGUITY = 0.90        # rejected when a pose AMBIGUITY_SHIFT away scores this fraction of the best
 AMBIGUITY_SHIFT = 1.0   # m
@@ -208,11 +212,16 @@ class LoopCloser:
             guess = relative(p[c], p[i])
             x, y, t, score = cm.match(pyr, query, guess, float(half[o]), float(half_t[o]), MIN_SCORE)
             if score < MIN_SCORE or self._ambiguous(pyr, query, (x, y, t), score):
-                continue
-            if math.hypot(x - guess[0], y - guess[1]) > AMBIGUITY_SHIFT and \
+                continue       # a slide along a plain corridor explains it as well: where, it cannot say
+            x, y, t, _ = cm.refine_pose(pyr.levels[0], cm.geometry(pyr), np.ascontiguousarray(query.T),
+                                        np.array([x, y, t]), np.array([0.5 * RES, 0.5 * RES / MAX_REACH, 3.0]))
+            z = np.array([x, y, t])
+            d = relative(guess, z)
+            if math.hypot(d[0], d[1]) <= AGREE_XY_FINE and abs(d[2]) <= AGREE_THETA_FINE:
+                z = guess      # the match confirms the estimate: the refinement does the rest
+            elif math.hypot(x - guess[0], y - guess[1]) > AMBIGUITY_SHIFT and \
                     self._local_best(pyr, query, guess) >= AMBIGUITY * score:
                 continue       # the estimate explains the query nearly as well: the far match is an alias
-            z = np.array([x, y, t])
             found |= self._confirm(i, c, z, score)
         return found
 

@@ -200,6 +200,59 @@ def score_at(level, geo, pts, x, y, th):
 
 
 @njit(cache=True)
+def smooth_score(level, geo, pts, x, y, th):
+    """Mean likelihood of points ``pts`` (2, P) at pose (x, y, th), ``level`` (a pyramid's level 0)
+    interpolated bilinearly between cell centres: continuous in the pose, for the refinement below."""
+    x0, y0, res = geo[0], geo[1], geo[2]
+    h, w = level.shape
+    c = math.cos(th)
+    s = math.sin(th)
+    total = 0.0
+    for p in range(pts.shape[1]):
+        u = (x + c * pts[0, p] - s * pts[1, p] - x0) / res - 0.5
+        v = (y + s * pts[0, p] + c * pts[1, p] - y0) / res - 0.5
+        j = int(math.floor(u))
+        i = int(math.floor(v))
+        fu = u - j
+        fv = v - i
+        for di in range(2):
+            for dj in range(2):
+                ii = i + di
+                jj = j + dj
+                if 0 <= ii < h and 0 <= jj < w:
+                    total += level[ii, jj] * (fv if di else 1.0 - fv) * (fu if dj else 1.0 - fu)
+    return total / (255.0 * max(pts.shape[1], 1))
+
+
+@njit(cache=True)
+def refine_pose(level, geo, pts, pose, steps):
+    """Hill climb of :func:`smooth_score` from ``pose``: moves of ``steps`` = (linear, angular, halvings),
+    each axis both ways, halving the steps when no move gains. The branch and bound's answer is exact only to
+    its cell and angle step; this takes it to a fraction of them."""
+    x, y, t = pose[0], pose[1], pose[2]
+    best = smooth_score(level, geo, pts, x, y, t)
+    ls, az = steps[0], steps[1]
+    for _ in range(int(steps[2]) + 1):
+        moved = True
+        while moved:
+            moved = False
+            for k in range(6):
+                dx = ls if k == 0 else (-ls if k == 1 else 0.0)
+                dy = ls if k == 2 else (-ls if k == 3 else 0.0)
+                dt = az if k == 4 else (-az if k == 5 else 0.0)
+                sc = smooth_score(level, geo, pts, x + dx, y + dy, t + dt)
+                if sc > best:
+                    best = sc
+                    x += dx
+                    y += dy
+                    t += dt
+                    moved = True
+        ls *= 0.5
+        az *= 0.5
+    return x, y, t, best
+
+
+@njit(cache=True)
 def shifted_scores(level, geo, pts, pose, shifts):
     """Mean likelihood of ``pts`` at ``pose`` moved by each row (dx, dy, dtheta) of ``shifts`` (world frame
     translation, then the turn)."""

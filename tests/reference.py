@@ -171,3 +171,19 @@ def best_pose_ref(level0, x0, y0, res, pts, guess, cells, steps, da):
                 if score > best[0]:
                     best = (score, x, y, th)
     return best
+
+
+def smooth_score_ref(level0, x0, y0, res, pts, pose):
+    """Mean of ``level0`` / 255 interpolated bilinearly between cell centres at the points placed at pose."""
+    h, w = level0.shape
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    total = 0.0
+    for px, py in pts:
+        u = (pose[0] + c * px - s * py - x0) / res - 0.5
+        v = (pose[1] + s * px + c * py - y0) / res - 0.5
+        j, i = math.floor(u), math.floor(v)
+        for ii, wi in ((i, 1 - (v - i)), (i + 1, v - i)):
+            for jj, wj in ((j, 1 - (u - j)), (j + 1, u - j)):
+                if 0 <= ii < h and 0 <= jj < w:
+                    total += float(level0[ii, jj]) * wi * wj
+    return total / (255.0 * len(pts))

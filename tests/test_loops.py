@@ -8,7 +8,7 @@ import pytest
 
 from rbpf.posegraph import PoseGraph
 from rbpf.poses import compose, relative, wrap
-from reference import best_pose_ref
+from reference import best_pose_ref, smooth_score_ref
 from scanmatch import correlative as cm
 
 
@@ -57,6 +57,23 @@ def test_match_recovers_a_far_offset():
     x, y, t, score = cm.match(pyr, query, true + [1.5, -1.2, -0.25], 2.5, 0.35, 0.3)
     assert score > 0.8
     assert math.hypot(x - true[0], y - true[1]) <= 0.075 and abs(t - true[2]) <= 0.02
+
+
+def test_smooth_score_and_its_refinement():
+    rng = np.random.default_rng(9)
+    world = _room(rng)
+    pyr = cm.build_pyramid(world, 0.05, 0.1, 4)
+    true = np.array([1.9, 1.3, 0.1])
+    query = _seen_from(world, true, every=4)
+    pts = np.ascontiguousarray(query.T)
+    geo = cm.geometry(pyr)
+    for pose in (true, true + [0.013, -0.021, 0.004], true + [0.3, 0.2, -0.05]):
+        assert cm.smooth_score(pyr.levels[0], geo, pts, *pose) == pytest.approx(
+            smooth_score_ref(pyr.levels[0], pyr.x0, pyr.y0, pyr.res, query, pose), abs=1e-9)
+    start = true + [0.04, -0.03, 0.006]          # where the search's 5 cm cells leave a match
+    x, y, t, s = cm.refine_pose(pyr.levels[0], geo, pts, start, np.array([0.025, 0.0025, 3.0]))
+    assert s >= cm.smooth_score(pyr.levels[0], geo, pts, *start)
+    assert math.hypot(x - true[0], y - true[1]) < 0.03 and abs(t - true[2]) < 0.004
 
 
 def test_pyramid_levels_bound_their_blocks():
