@@ -171,10 +171,12 @@ def test_resume_equals_uninterrupted(sim_drift, tmp_path):
 
 
 def test_refine_scans_matches_every_scan_against_the_final_map(sim_drift, run_drift, tmp_path):
-    # the default run refines; without refinement trajectory.txt is the filter's own (online) trajectory
+    # the default run refines; without refinement and loop closure trajectory.txt is the filter's own (online)
+    # trajectory
     out = tmp_path / "plain"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
-                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--refineScans", "false"]) == 0
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", "--refineScans", "false",
+                 "--loopClosure", "false"]) == 0
     assert not (out / "trajectory.online.txt").exists()
     assert (out / "trajectory.txt").read_bytes() == (run_drift / "trajectory.online.txt").read_bytes()
     plain = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
@@ -182,7 +184,9 @@ def test_refine_scans_matches_every_scan_against_the_final_map(sim_drift, run_dr
     assert refined["coverage"] == 1.0
     assert refined["rot_mean"] < plain["rot_mean"]
     assert refined["trans_mean"] < plain["trans_mean"]
-    # the map is the same (refinement moves only the trajectory)
+    # the map is the same (refinement moves only the trajectory, and on this log every loop closure agrees with
+    # the filter, so the graph leaves its path as it is)
+    assert json.loads((run_drift / "metrics.json").read_text())["loop_closure"]["max_correction_m"] == 0.0
     assert (out / "map.npy").read_bytes() == (run_drift / "map.npy").read_bytes()
 
 
