@@ -37,14 +37,13 @@ class Config:
     astep: float = 0.05                 # initial angular step (rad)
     iterations: int = 5                 # step halvings
     coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
-                                        # (3: matching 25 % faster, Intel the same over 3 seeds, but fr079
-                                        # seed 0 misaligned a stretch, 0.395 m: off by default; with the fit
-                                        # at 300 particles fr079 held, see README "Many particles")
+                                        # (3: matching a quarter faster, but a stretch can misalign: off by
+                                        # default; part of the many-particles options, docs/design.md)
     fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
                                         # a reweighted least-squares fit to the mode (0: GMapping's climb);
     fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
-                                        # (Intel 30 particles, seeds 0-6, proposal pairs held: 10 / 2 matching
-                                        # about 2x faster, 0.0248 m mean; the climb 0.0241 m: see README)
+                                        # (10 / 2: matching about 2x faster, a little less accurate than the
+                                        # climb: docs/design.md)
     lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
     ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
     lskip: int = 0                      # use one beam in lskip + 1 for matching
@@ -70,8 +69,7 @@ class Config:
     lasamplestep: float = 0.005
     proposalRematch: bool = False       # the proposal's grid: every beam's nearest mean hit point kept from the
                                         # mode (one search a beam), or (true) found anew at each pose, as GMapping
-                                        # (27 a beam; Intel 30 particles, seeds 0-6: 0.0241 m mean kept, 0.0245 m
-                                        # anew, proposal 0.8 s against 5.4 s)
+                                        # (27 searches a beam; as accurate, 7x slower: docs/design.md)
     # inverse sensor model (log-odds)
     lOcc: float = 0.85
     lFree: float = -0.4

@@ -4,10 +4,8 @@ One update (Grisetti, Stachniss, Burgard 2007):
 1. motion: each particle's pose moved by the odometry increment since the last update, sampled from the
    motion model (:mod:`rbpf.motion`);
 2. match: from that sample, the hill climb finds the mode of the scan score on the particle's own map (as
-   GMapping's code does; the paper climbs from the prediction without the noise, which at 30 particles gave
-   Intel 0.0233 m over seeds 0-6 against 0.0241 m, with about 10 % less matching, but lost fr079: 0.82 /
-   0.33 m on seeds 0 / 1 against 0.036 m; the copies of a particle then all climb from one pose, probably
-   too few starts where the odometry is far off);
+   GMapping's code does; the paper climbs from the prediction without the noise, which lost alignment
+   where the odometry is far off: the copies of a particle then all climb from one pose, too few starts);
 3. improved proposal: when the mode's score exceeds ``minimumScore``, the poses on a small grid around the
    mode (``llsamplerange/llsamplestep``, ``lasamplerange/lasamplestep``) are weighted by likelihood x motion
    prior (the likelihood with each beam's nearest mean hit point held as found at the mode, unless

@@ -28,6 +28,7 @@ import numpy as np
 from rbpf.posegraph import PoseGraph
 from rbpf.poses import compose, inverse, relative
 from scanmatch import correlative as cm
+from scanmatch.score import used_beams
 
 RES = 0.05              # m, the search's cell
 SIGMA = 0.10            # m, the likelihood field's standard deviation
@@ -64,13 +65,9 @@ CACHE = 16              # submaps kept built
 
 
 def robot_points(ranges, angles, mount, max_range, max_urange):
-    """(P, 2) hit end points in the robot frame, within MAX_REACH and thinned to one per VOXEL cell."""
-    r = np.asarray(ranges, dtype=np.float64)
-    a = np.asarray(angles, dtype=np.float64)
-    ok = np.isfinite(r) & (r > 0) & (r < max_range) & (r <= min(max_urange, MAX_REACH))
-    r, a = r[ok], a[ok]
-    lx = r * np.cos(a)
-    ly = r * np.sin(a)
+    """(P, 2) hit end points in the robot frame, within MAX_REACH and thinned to one per VOXEL cell (the beams
+    the scan matcher uses, :func:`scanmatch.score.used_beams`)."""
+    lx, ly, _, _ = used_beams(ranges, angles, max_range, min(max_urange, MAX_REACH), 0, RES)
     c, s = math.cos(mount[2]), math.sin(mount[2])
     pts = np.stack([mount[0] + c * lx - s * ly, mount[1] + s * lx + c * ly], axis=1)
     return thin(pts)

@@ -29,8 +29,7 @@ def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False, notes:
     """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry alone
     and the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise. ``fused`` keeps the
     wheel noise: where the registration is rejected its increment is the wheels', and where it is accepted it
-    can still be off by more than the narrow noise allows (fr079, 30 particles: 0.35 m with the narrow noise,
-    0.039 m with the wheel noise). What the log's ranges gave, and why, is appended to ``notes``."""
+    can still be off by more than the narrow noise allows (docs/design.md). What the log's ranges gave, and why, is appended to ``notes``."""
     from rbpf.odometry import KISS_MOTION_NOISE, wheel_motion_noise
 
     if cfg.odometry == "kiss-icp" and all(getattr(cfg, k) == v for k, v in wheel_motion_noise().items()):
@@ -440,7 +439,7 @@ def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
     return grids
 
 
-# refinement climbs: one beam in 4 while the score is smoothed (Intel: 0.0218 m as with every beam, 20 % faster)
+# refinement climbs: one beam in 4 while the score is smoothed (as accurate as every beam, a fifth faster)
 REFINE_COARSE = 4
 
 
@@ -448,11 +447,10 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
     pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose.
 
-    The start is a pose the filter has matched already (to a few centimetres on Intel), so the climb starts
-    at half the filter's steps with one halving fewer: the same finest step, a third fewer evaluations
-    (Intel: 0.0216 m against 0.0218 m for the filter's steps). It is the whole climb whatever
-    ``fitIterations`` says: these climbs set the trajectory's last millimetres (with the fit here as well as
-    in the filter, Intel 0.0275 m instead of 0.0259 m)."""
+    The start is a pose the filter has matched already (to a few centimetres), so the climb starts at half
+    the filter's steps with one halving fewer: the same finest step, a third fewer evaluations, and no loss
+    of accuracy. It is the whole climb whatever ``fitIterations`` says: these climbs set the trajectory's
+    last millimetres, which the fit does not reach (docs/design.md)."""
     import numba
 
     from rbpf.filter import CLIMB_GROUPS_PER_THREAD
@@ -662,13 +660,21 @@ class RunJob:
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
         write_trajectory(self.out_dir, st["stamps"], traj)
         loops_info = None
+        kept = []
+
+        def upd_scans_read():
+            """The updates' scans, read once for the loop closure and the refinement."""
+            if not kept:
+                kept.append(_subset(st["scans"], upd_scans, cfg, self.skip_bad_lines))
+            return kept[0]
+
         if cfg.loopClosure:
             from rbpf.loops import close_loops
 
             # the filter's own poses stay in trajectory.online.txt; the rest builds on the closed path
             write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
             t0 = time.perf_counter()
-            upd = _subset(st["scans"], upd_scans, cfg, self.skip_bad_lines)
+            upd = upd_scans_read()
             upd_poses, loops_info = close_loops(upd_poses, upd, cfg.maxRange, cfg.maxUrange)
             traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
             write_trajectory(self.out_dir, st["stamps"], traj)
@@ -700,7 +706,7 @@ class RunJob:
             # with odometry; round 2: every scan against the final map's scans at their refined poses.
             # (Round 1 over every scan: 0.0218 m instead of 0.0222 m on Intel, 5 s slower; round 2 against
             # the map of every scan: the same accuracy, 5 s slower.)
-            upd = _subset(st["scans"], upd_scans, cfg, self.skip_bad_lines)
+            upd = upd_scans_read()
             refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines)
             traj = compose_trajectory(upd_scans, refined, st["odom"])
             again = map_along(upd, cfg, refined, log_odds=False)

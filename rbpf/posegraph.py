@@ -26,10 +26,6 @@ class PoseGraph:
         self._z = []
         self._s = []
 
-    @property
-    def n_edges(self) -> int:
-        return len(self._ij)
-
     def add(self, i: int, j: int, z, sigmas) -> int:
         self._ij.append((int(i), int(j)))
         self._z.append(np.asarray(z, dtype=np.float64))

@@ -252,16 +252,6 @@ def refine_pose(level, geo, pts, pose, steps):
     return x, y, t, best
 
 
-@njit(cache=True)
-def shifted_scores(level, geo, pts, pose, shifts):
-    """Mean likelihood of ``pts`` at ``pose`` moved by each row (dx, dy, dtheta) of ``shifts`` (world frame
-    translation, then the turn)."""
-    out = np.empty(shifts.shape[0])
-    for k in range(shifts.shape[0]):
-        out[k] = score_at(level, geo, pts, pose[0] + shifts[k, 0], pose[1] + shifts[k, 1], pose[2] + shifts[k, 2])
-    return out
-
-
 def match(pyr: Pyramid, pts: np.ndarray, guess, half_xy: float, half_theta: float, min_score: float):
     """(x, y, theta, score) of the best pose of ``pts`` (P, 2) within ``half_xy`` metres and ``half_theta``
     radians of ``guess``; the angle step moves the farthest point by at most one cell, and the coarsest blocks

@@ -23,7 +23,7 @@ Conventions (see datasets/README.md):
   scan-to-scan odometry step whose forward part is positive while the ODOM velocities between the two scans
   average below -REVERSE_TV has its forward part mirrored, and the odometry continues from the mirrored pose
   (counted in ``stats.odom_source``). A log without such steps is read bit for bit as without the fix.
-- File order is not time order (intel.clf steps back by up to 0.9 s): scans are re-ordered in a bounded
+- File order need not be time order (one benchmark log's laser stream steps back by up to a second): scans are re-ordered in a bounded
   window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
 """
 
