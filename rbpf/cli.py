@@ -58,6 +58,9 @@ def _report_ranges(m) -> None:
     r = m.get("ranges") or {}
     if r.get("why") and r["why"] != "set by the configuration":
         print(f"ranges: {r['why']}", file=sys.stderr)
+    lag = m.get("odometry_lag") or {}
+    if lag.get("seconds"):
+        print(f"odometry: {lag['why']}", file=sys.stderr)
 
 
 def cmd_map(args) -> int:

@@ -83,6 +83,8 @@ class Config:
     odomSource: str = "line"            # CARMEN: "line" (the laser lines' own odometry; "auto" = "line"),
                                         # "odom" (ODOM lines interpolated at each scan's time)
     odomReverseFix: bool = True         # CARMEN: odometry advancing while ODOM's velocity is < 0 is mirrored
+    odomLag: float | None = None        # CARMEN / bags: the scan at time t takes the odometry at t + odomLag (s);
+                                        # measured from the log's turns when not set (rbpf.lag), 0: as logged
     odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
     refineScans: bool = True            # trajectory.txt: every scan matched against the final map from its
                                         # composed pose, then against the map of all scans at their refined
@@ -144,6 +146,9 @@ class Config:
             except ValueError:
                 ok = False
             checks.append(("laserPose", ok, "must be 'x,y,theta' (metres, metres, radians)"))
+        if self.odomLag is not None:
+            checks.append(("odomLag", math.isfinite(self.odomLag) and abs(self.odomLag) <= 5.0,
+                           "must be a number of seconds within -5..5"))
         for name in ("maxRange", "maxUrange", "kissVoxel"):
             v = getattr(self, name)
             checks.append((name, v is None or (math.isfinite(v) and v > 0), "must be a positive number of metres"))

@@ -45,6 +45,20 @@ def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False, notes:
     return cfg.replace(maxRange=float(max_range), maxUrange=float(max_urange))
 
 
+def measured_lag(cfg: Config, log: str, skip_bad_lines: bool = False):
+    """``cfg`` with odomLag filled in from the log's turns where it is unset (wheel odometry, as the filter
+    uses it; kiss-icp's own poses need none), and the estimate (None where nothing was measured)."""
+    if cfg.odomLag is not None:
+        return cfg, None
+    if cfg.odometry not in ("wheel", "fused"):
+        return cfg.replace(odomLag=0.0), None
+    from rbpf import lag
+
+    est = lag.estimate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options()), cfg.maxRange,
+                       cfg.maxUrange)
+    return cfg.replace(odomLag=est.seconds), est
+
+
 def sensor_model(cfg: Config):
     from rbpf.mapper import SensorModel
 
@@ -545,10 +559,14 @@ class RunJob:
         t0 = time.perf_counter()
         self.range_notes = []
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
+        t_lag = time.perf_counter()
+        self.cfg, self.lag = measured_lag(self.cfg, self.log, self.skip_bad_lines)
+        t_lag = time.perf_counter() - t_lag
         try:
             state = self._filter()
             t1 = time.perf_counter()
             metrics = self._write(state)
+            metrics["stages_s"]["odometry_lag"] = t_lag
         finally:
             self.viz.close()
         metrics["wall_s"] = time.perf_counter() - t0
@@ -579,8 +597,12 @@ class RunJob:
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
         predict = ConstantVelocity(cfg) if cfg.odometry == "none" else None
-        reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
-                                          **self.cfg.source_options()), cfg)
+        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **self.cfg.source_options())
+        if cfg.odomLag and cfg.odometry in ("wheel", "fused"):
+            from rbpf.lag import LaggedOdometry
+
+            reader = LaggedOdometry(reader, cfg.odomLag)   # the wheels' clock set to the laser's
+        reader = odometry_stream(reader, cfg)
         bar = Progress("run", self.progress)
         stamps, odom = [], []
         cache = ScanCache()
@@ -737,6 +759,8 @@ class RunJob:
                           "longest_run_of_one": run},
             "depletion_warning": depletion,
             "odometry_jumps": st["jumps"],
+            "odometry_lag": dict(self.lag.as_dict(), applied=cfg.odomLag) if getattr(self, "lag", None) else
+            {"applied": cfg.odomLag, "why": "set by the configuration" if cfg.odomLag else "not measured"},
             "loop_closure": loops_info,
             "ranges": {"maxRange": cfg.maxRange, "maxUrange": cfg.maxUrange,
                        "why": "; ".join(self.range_notes) or "set by the configuration"},

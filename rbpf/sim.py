@@ -51,6 +51,8 @@ class SimConfig:
     robotlaser: bool = False             # write ROBOTLASER1 lines even for a 180-degree laser
     range_field: float | None = None     # the max_range field of ROBOTLASER1 lines (default max_range)
     no_return_codes: tuple = (NO_RETURN,)   # a no-return reading is one of these, drawn at random
+    odom_lag: float = 0.0                # s: the odometry logged at time t is the one of t - odom_lag (negative:
+                                         # it runs ahead of the laser), in steps of the odometry's period
 
 
 WAYPOINTS = {
@@ -167,6 +169,9 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
                     + rng.normal(0, cfg.rot_sigma * math.sqrt(abs(d[2]) + 1e-12) * 0.3 + 0.002 * trans))
         odom[k] = compose(odom[k - 1], d)
     dt = 1.0 / cfg.odom_hz
+    if cfg.odom_lag:
+        shift = int(round(-cfg.odom_lag / dt))
+        odom = odom[np.clip(np.arange(len(odom)) + shift, 0, len(odom) - 1)]
     every = int(round(cfg.odom_hz / cfg.scan_hz))
     n = cfg.beams
     fov = math.radians(cfg.fov_deg)
