@@ -15,7 +15,9 @@ its scans) implies the same correction of the estimate. Each closure is an edge 
 edges between consecutive updates that say what the filter measured; the graph is solved
 (:mod:`rbpf.posegraph`) after every new closure, so that the search goes on from corrected poses; closures
 the graph cannot satisfy beside those it holds are taken out again, and at the end closures whose residual
-stays large are dropped.
+stays large are dropped. Where the closures moved the path, it is walked again from the corrected poses (at
+most ``SWEEPS`` walks in all): a stretch that lay between two closures was only bent into place by the graph,
+and the places it passes again now lie within a small window.
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ SEQ_PER_M = (0.05, 0.05, 0.01)        # ... this much per metre between them
 LOOP_SIGMA = (0.05, 0.05, 0.01)       # a closure's m, m, rad
 OUTLIER_CHI = 3.0       # a closure whose whitened residual norm exceeds this after solving is dropped
 CACHE = 16              # submaps kept built
+RESWEEP = 0.5           # m: the path is walked again when the closures moved a pose by more than this, ...
+SWEEPS = 3              # ... at most this many times in all
 
 
 def robot_points(ranges, angles, mount, max_range, max_urange):
@@ -142,7 +146,23 @@ class LoopCloser:
         return pyr
 
     def run(self) -> np.ndarray:
-        """Walk the path, close loops, solve; the corrected update poses (N, 3)."""
+        """Walk the path, close loops, solve; the corrected update poses (N, 3). Where the closures moved the
+        path (by more than ``RESWEEP`` m), it is walked once more from the corrected poses: a stretch between
+        two closures was only bent into place, and can now be matched within a small window against the
+        places it passes again."""
+        for sweep in range(SWEEPS):
+            start = self.graph.poses.copy()
+            if sweep:
+                self.pending = []
+                self._cache.clear()    # the submaps anew, from the corrected poses
+            self._sweep()
+            moved = np.hypot(*(self.graph.poses[:, :2] - start[:, :2]).T).max() if self.n else 0.0
+            if moved <= RESWEEP:
+                break
+        self._drop_outliers()
+        return self.graph.poses
+
+    def _sweep(self) -> None:
         next_query = QUERY_PATH
         for i in range(self.n):
             if self.dist[i] < next_query:
@@ -151,8 +171,6 @@ class LoopCloser:
             before = len(self.closures)
             if self._query(i):
                 self._solve_or_undo(before)
-        self._drop_outliers()
-        return self.graph.poses
 
     def _slack(self, i):
         """Path length (m) between node i and every node, closures counting as none: the pose uncertainty
@@ -200,8 +218,11 @@ class LoopCloser:
         if query.shape[0] < 20:
             return False
         found = False
+        closed = {(q, c) for q, c, _, _ in self.closures}
         for o in chosen:
             c = int(far[o])
+            if (i, c) in closed:
+                continue       # closed on the first walk
             pyr = self._submap(c)
             if pyr is None:
                 continue
