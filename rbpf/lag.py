@@ -11,7 +11,11 @@ The offset is measured on the log itself: pairs of nearby scans across a turn ar
 axis that makes the odometry's rotation between the two scans agree best with the scans' own (a robust mean
 of the differences, on a grid of ``STEP`` seconds within ``MAX_LAG``). Only the rotation is used: it is what
 the scans measure best, and what a time offset spoils most. The offset is applied only where it explains the
-scans clearly better than none (``MIN_GAIN``), from at least ``MIN_PAIRS`` pairs.
+scans clearly better than none (``MIN_GAIN``), from at least ``MIN_PAIRS`` pairs, and only when it is at least
+one scan period: a logger pairs each scan with an odometry pose to within a period, and correcting offsets
+below it did not help the filter where it was measured (fr079, -0.13 s at 0.21 s a scan: 3 of 5 seeds
+lost a stretch with it, none of 4 without; MIT Killian, -0.64 s at 0.44 s a scan: the loops close with it
+and stay open without).
 """
 
 from __future__ import annotations
@@ -116,6 +120,11 @@ def decide(t, theta, pairs, rot) -> LagEstimate:
         return LagEstimate(0.0, n, zero, zero,
                            f"odometry offset 0 s: none explains the {n} turns matched clearly better "
                            f"(median difference {res:.4f} rad at {lag:+.2f} s, {zero:.4f} rad at 0)")
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if abs(lag) < period:
+        return LagEstimate(0.0, n, zero, zero,
+                           f"odometry offset 0 s: the {n} turns matched put it at {lag:+.2f} s, within one scan "
+                           f"period ({period:.2f} s), where the logger's pairing of scan and odometry leaves it")
     lead = "ahead of" if lag < 0 else "behind"
     return LagEstimate(lag, n, zero, res,
                        f"odometry offset {lag:+.2f} s (the odometry runs {abs(lag):.2f} s {lead} the laser): the "

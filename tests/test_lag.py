@@ -50,7 +50,7 @@ def _turning(t):
     return np.cumsum(rate) * (t[1] - t[0])
 
 
-@pytest.mark.parametrize("true_lag", [-0.3, 0.0, 0.45])
+@pytest.mark.parametrize("true_lag", [-0.3, 0.0, 0.45, 0.12])
 def test_decide_finds_the_offset_of_synthetic_turns(true_lag):
     fine = np.arange(-5.0, 125.0, 0.001)
     heading = _turning(fine)
@@ -63,7 +63,11 @@ def test_decide_finds_the_offset_of_synthetic_turns(true_lag):
     rot = tru[pairs[:, 1]] - tru[pairs[:, 0]] + rng.normal(0, 0.003, pairs.shape[0])
     rot[::10] += rng.normal(0, 0.3, rot[::10].size)        # a tenth of the matches wrong
     est = lag.decide(t, theta, pairs, rot)
-    assert abs(est.seconds - (-true_lag)) <= 0.02, est
+    if abs(true_lag) < 0.2:      # within one scan period: measured, and the odometry left as logged
+        assert est.seconds == 0.0, est
+        assert not true_lag or f"{-true_lag:+.2f} s, within one scan period" in est.why, est
+    else:
+        assert abs(est.seconds - (-true_lag)) <= 0.02, est
     assert est.pairs == pairs.shape[0]
     few = lag.decide(t, theta, pairs[:lag.MIN_PAIRS - 1], rot[:lag.MIN_PAIRS - 1])
     assert few.seconds == 0.0 and "too few" in few.why
