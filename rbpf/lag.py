@@ -13,9 +13,8 @@ of the differences, on a grid of ``STEP`` seconds within ``MAX_LAG``). Only the 
 the scans measure best, and what a time offset spoils most. The offset is applied only where it explains the
 scans clearly better than none (``MIN_GAIN``), from at least ``MIN_PAIRS`` pairs, and only when it is at least
 one scan period: a logger pairs each scan with an odometry pose to within a period, and correcting offsets
-below it did not help the filter where it was measured (fr079, -0.13 s at 0.21 s a scan: 3 of 5 seeds
-lost a stretch with it, none of 4 without; MIT Killian, -0.64 s at 0.44 s a scan: the loops close with it
-and stay open without).
+below it did not help the filter where it was measured, while larger ones did (docs/design.md, "The
+odometry's clock").
 """
 
 from __future__ import annotations
