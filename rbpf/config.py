@@ -203,7 +203,8 @@ class Config:
         """The log reader's options: odometry source (CARMEN), topics and frames (bags)."""
         return {"odom_source": self.odomSource, "reverse_fix": self.odomReverseFix, "scan_topic": self.scanTopic,
                 "odom_topic": self.odomTopic,
-                "base_frame": self.baseFrame, "laser_pose": self.laser_pose()}
+                "base_frame": self.baseFrame, "laser_pose": self.laser_pose(),
+                "needs_odometry": self.odometry in ("wheel", "fused")}
 
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)

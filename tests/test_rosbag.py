@@ -61,8 +61,9 @@ def test_same_slam_result_from_bag_and_log(bags, tmp_path):
     assert (tmp_path / "map" / "map.pgm").exists()
 
 
-def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False):
-    """A ROS 2 bag written here: /scan (odd readings), odometry only on /tf, the mount on /tf_static."""
+def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False, scans_only=False):
+    """A ROS 2 bag written here: /scan (odd readings), odometry only on /tf, the mount on /tf_static; with
+    ``scans_only``, /scan and an unrelated /rosout topic alone."""
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -83,14 +84,18 @@ def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=Fals
 
     with Writer(path, version=9) as w:
         cs = w.add_connection("/scan", LS.__msgtype__, typestore=ts)
+        if scans_only:
+            Str = T["std_msgs/msg/String"]
+            cr = w.add_connection("/rosout", Str.__msgtype__, typestore=ts)
+            w.write(cr, 100_000_000_000, ts.serialize_cdr(Str(data="hello"), Str.__msgtype__))
         if two_scan_topics:
             w.add_connection("/scan_rear", LS.__msgtype__, typestore=ts)
         ct = w.add_connection("/tf", TFM.__msgtype__, typestore=ts)
         cst = w.add_connection("/tf_static", TFM.__msgtype__, typestore=ts)
-        if with_static:
+        if with_static and not scans_only:
             st = TFM(transforms=[tf(100.0, "base_link", "laser", 0.2, -0.1, 0.05, roll=math.pi if flipped else 0.0)])
             w.write(cst, 100_000_000_000, ts.serialize_cdr(st, TFM.__msgtype__))
-        for k in range(11):                    # odometry at 10 Hz: x = t - 100, yaw = 0.1 (t - 100)
+        for k in range(0 if scans_only else 11):   # odometry at 10 Hz: x = t - 100, yaw = 0.1 (t - 100)
             t = 100.0 + 0.1 * k
             m = TFM(transforms=[tf(t, "odom", "base_link", t - 100.0, 0.0, 0.1 * (t - 100.0))])
             w.write(ct, int(round(t * 1e9)), ts.serialize_cdr(m, TFM.__msgtype__))
@@ -162,3 +167,25 @@ def test_stamps_and_angles_helpers():
     n = 361
     a = beam_angles(n, np.float32(-math.pi / 2), np.float32(math.pi / (n - 1)))
     assert np.array_equal(a, -math.pi / 2 + math.pi / (n - 1) * np.arange(n))
+
+
+def test_bag_without_odometry(tmp_path, capsys):
+    """A bag with only its scans (and an unrelated topic): a clear error where the run needs odometry, the
+    scans at the origin where it does not."""
+    _handmade_bag(tmp_path / "b", scans_only=True)
+    with pytest.raises(InputError, match="no odometry.*--odometry none"):
+        list(open_log(tmp_path / "b"))
+    assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "no odometry" in err and "Traceback" not in err
+    scans = list(open_log(tmp_path / "b", needs_odometry=False))
+    assert [s.stamp_str for s in scans] == ["100.250000", "100.550000", "100.850000"]
+    assert all(np.array_equal(s.odom, [0, 0, 0]) for s in scans)
+
+
+def test_unreadable_bag_names_the_reason(tmp_path, capsys):
+    bad = tmp_path / "broken.bag"
+    bad.write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
+    assert main(["map", str(bad), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot open as a ROS bag: " in err and not err.rstrip().endswith("ROS bag:"), err

@@ -12,20 +12,22 @@ __all__ = ["Scan", "open_log", "range_choice", "range_limits"]
 
 
 def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", scan_topic: str = "",
-             odom_topic: str = "", base_frame: str = "", laser_pose=None, reverse_fix: bool = True):
+             odom_topic: str = "", base_frame: str = "", laser_pose=None, reverse_fix: bool = True,
+             needs_odometry: bool = True):
     """The reader for a log path, chosen from the path: a ROS 1 ``.bag``, a ROS 2 bag folder (or its .db3 /
     .mcap file), else a CARMEN text log, plain or gzipped. ``odom_source`` (CARMEN): "line" (the laser lines'
     own odometry; "auto" is the same) or "odom" (ODOM lines interpolated at the scans' times);
     ``reverse_fix`` (CARMEN): odometry steps that advance while the ODOM velocity is negative are mirrored
     (see :mod:`rbpf.logs.carmen`). The topics, base frame and laser pose are for bags (see
-    :mod:`rbpf.logs.rosbag`)."""
+    :mod:`rbpf.logs.rosbag`); a bag without odometry is read, every scan at the origin, only where
+    ``needs_odometry`` is false."""
     from rbpf.logs.rosbag import is_bag
 
     if is_bag(path):
         from rbpf.logs.rosbag import BagReader
 
         return BagReader(path, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic, odom_topic=odom_topic,
-                         base_frame=base_frame, laser_pose=laser_pose)
+                         base_frame=base_frame, laser_pose=laser_pose, needs_odometry=needs_odometry)
     from rbpf.logs.carmen import CarmenReader
 
     return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source, reverse_fix=reverse_fix)

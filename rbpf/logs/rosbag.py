@@ -155,6 +155,17 @@ class _Odometry:
         return p, min(t_ns - t0, t1 - t_ns) * 1e-9
 
 
+class _NoOdometry:
+    """A bag without odometry, read for a run that needs none (``--odometry none`` or ``kiss-icp``): every
+    scan at the origin."""
+
+    def __len__(self):
+        return 1
+
+    def at(self, t_ns: int):
+        return np.zeros(3), 0.0
+
+
 class BagReader:
     """Iterate over the LaserScan messages of a ROS 1 or ROS 2 bag as :class:`Scan` records, in time order.
 
@@ -166,7 +177,7 @@ class BagReader:
 
     def __init__(self, path, *, skip_bad_lines: bool = False, scan_topic: str | None = None,
                  odom_topic: str | None = None, base_frame: str | None = None, laser_pose=None,
-                 max_odom_gap: float = 1.0):
+                 max_odom_gap: float = 1.0, needs_odometry: bool = True):
         self.path = os.fspath(path)
         self.root = _bag_root(path)
         if not self.root.exists():
@@ -177,6 +188,7 @@ class BagReader:
         self.base_frame = base_frame or None
         self.laser_pose = None if laser_pose is None else np.asarray(laser_pose, dtype=np.float64)
         self.max_odom_gap = float(max_odom_gap)
+        self.needs_odometry = bool(needs_odometry)
         self.stats = ReadStats()
         self.notes: list[str] = []
 
@@ -191,7 +203,8 @@ class BagReader:
             reader = AnyReader([self.root], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             reader.open()
         except Exception as e:
-            raise InputError(f"{self.path}: cannot open as a ROS bag: {e}") from None
+            raise InputError(f"{self.path}: cannot open as a ROS bag: {type(e).__name__}"
+                             + (f": {e}" if str(e) else "")) from None
         return reader
 
     def _choose(self, reader, msgtype, given, what, option):
@@ -232,6 +245,8 @@ class BagReader:
         static = {}
         dynamic = defaultdict(list)         # (parent, child) -> [(t_ns, pose2d)]
         count = defaultdict(int)
+        if not conns:                       # rosbags reads every message for an empty list
+            return odo_t, odo_p, child_frames, static, dynamic
         for conn, _, raw in reader.messages(connections=conns):
             count[conn.topic] += 1
             msg = self._deserialize(reader, conn, raw, count[conn.topic])
@@ -248,7 +263,7 @@ class BagReader:
                 odo_p.append(pose)
                 child_frames.add(msg.child_frame_id)
                 self.stats.messages["Odometry"] += 1
-            else:
+            elif conn.msgtype == TF_TYPE:
                 is_static = conn.topic.endswith("tf_static")
                 for tf in msg.transforms:
                     tr, q = tf.transform.translation, tf.transform.rotation
@@ -309,12 +324,17 @@ class BagReader:
             self.stats.odom_source[f"topic {odom_topic}"] += 1
         else:
             edges = [(p, c) for (p, c) in dynamic if c == base and p != "map"]
-            if not edges:
+            if edges:
+                samples = dynamic[edges[0]]
+                odom = _Odometry([s[0] for s in samples], [s[1] for s in samples])
+                self.stats.odom_source[f"/tf {edges[0][0]} -> {base}"] += 1
+            elif not self.needs_odometry:
+                odom = _NoOdometry()
+                self.stats.odom_source["none in the bag"] += 1
+            else:
                 raise InputError(f"{self.path}: no odometry: no nav_msgs/Odometry topic and no /tf transform "
-                                 f"to the base frame '{base}' (set --baseFrame)")
-            samples = dynamic[edges[0]]
-            odom = _Odometry([s[0] for s in samples], [s[1] for s in samples])
-            self.stats.odom_source[f"/tf {edges[0][0]} -> {base}"] += 1
+                                 f"to the base frame '{base}' (set --baseFrame; for a laser without odometry "
+                                 f"use --odometry none)")
         if len(odom) == 0:
             raise InputError(f"{self.path}: the odometry topic {odom_topic} has no usable messages")
         conns = [c for c in reader.connections if c.topic == scan_topic]
