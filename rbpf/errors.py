@@ -22,6 +22,10 @@ class InputError(RbpfError):
     """A file that cannot be opened or has nothing to use in it."""
 
 
+class NoOdometryError(InputError):
+    """A log (a bag) with no odometry at all, read for a run that needs it."""
+
+
 class ConfigError(RbpfError):
     """A bad configuration key or value."""
 

@@ -59,6 +59,21 @@ def measured_lag(cfg: Config, log: str, skip_bad_lines: bool = False):
     return cfg.replace(odomLag=est.seconds), est
 
 
+def _has_odometry(log: str, cfg: Config, skip_bad_lines: bool) -> bool:
+    """False for a bag with no odometry at all (its first scan cannot be given a pose); CARMEN logs carry
+    odometry on every laser line."""
+    from rbpf.errors import NoOdometryError
+    from rbpf.logs.rosbag import is_bag
+
+    if not is_bag(log):
+        return True
+    try:
+        next(iter(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())), None)
+    except NoOdometryError:
+        return False
+    return True
+
+
 def sensor_model(cfg: Config):
     from rbpf.mapper import SensorModel
 
@@ -557,6 +572,12 @@ class RunJob:
 
     def _run(self) -> dict:
         t0 = time.perf_counter()
+        self.odometry_note = None
+        if self.cfg.odometry == "wheel" and self.resume is None and not _has_odometry(self.log, self.cfg,
+                                                                                        self.skip_bad_lines):
+            self.cfg = self.cfg.replace(odometry="none")
+            self.odometry_note = ("the log has no odometry (no Odometry topic and no /tf to the robot): running "
+                                  "with --odometry none")
         self.range_notes = []
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
         t_lag = time.perf_counter()
@@ -753,7 +774,7 @@ class RunJob:
             still = (f"the log's odometry never moves ({len(od)} scans at one pose), so the filter updated "
                      f"{pf.updates} time(s); for a log without odometry use --odometry none")
         return {
-            "odometry_warning": still,
+            "odometry_warning": still or getattr(self, "odometry_note", None),
             "ancestors": {"depth": DEPLETION_DEPTH, "mean": float(np.mean(anc)) if anc else 0.0,
                           "min": int(min(anc)) if anc else 0, "updates_with_one": int(sum(a == 1 for a in anc)),
                           "longest_run_of_one": run},

@@ -181,6 +181,10 @@ def test_bag_without_odometry(tmp_path, capsys):
     scans = list(open_log(tmp_path / "b", needs_odometry=False))
     assert [s.stamp_str for s in scans] == ["100.250000", "100.550000", "100.850000"]
     assert all(np.array_equal(s.odom, [0, 0, 0]) for s in scans)
+    # rbpf run at the defaults says so and runs without odometry
+    assert main(["run", str(tmp_path / "b"), "--out", str(tmp_path / "r"), "--particles", "2"]) == 0
+    assert "--odometry none" in capsys.readouterr().err
+    assert 'odometry = "none"' in (tmp_path / "r" / "config.toml").read_text()
 
 
 def test_unreadable_bag_names_the_reason(tmp_path, capsys):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rbpf.errors import InputError, LogFormatError
+from rbpf.errors import InputError, LogFormatError, NoOdometryError
 from rbpf.logs.carmen import ReadStats
 from rbpf.logs.scan import Scan
 
@@ -332,7 +332,7 @@ class BagReader:
                 odom = _NoOdometry()
                 self.stats.odom_source["none in the bag"] += 1
             else:
-                raise InputError(f"{self.path}: no odometry: no nav_msgs/Odometry topic and no /tf transform "
+                raise NoOdometryError(f"{self.path}: no odometry: no nav_msgs/Odometry topic and no /tf transform "
                                  f"to the base frame '{base}' (set --baseFrame; for a laser without odometry "
                                  f"use --odometry none)")
         if len(odom) == 0:
