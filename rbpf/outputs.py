@@ -110,6 +110,17 @@ def map_image(prob: np.ndarray) -> np.ndarray:
     return img[::-1].copy()
 
 
+def trinary_image(prob: np.ndarray) -> np.ndarray:
+    """The map files' image (row 0 = lowest y in, top row first out), map_server's trinary convention:
+    occupied (p > OCCUPIED_THRESH) 0, free (p < FREE_THRESH) 254, and 205 wherever the evidence says neither:
+    never observed, at the prior (a no-return ray that crossed a cell without changing it), or in between."""
+    img = np.full(prob.shape, 205, dtype=np.uint8)
+    with np.errstate(invalid="ignore"):
+        img[prob > OCCUPIED_THRESH] = 0
+        img[prob < FREE_THRESH] = 254
+    return img[::-1].copy()
+
+
 def _png_bytes(img: np.ndarray, level: int = 6) -> bytes:
     """A PNG (8-bit grey, or RGB when img has 3 channels) made with zlib alone."""
     h, w = img.shape[:2]
@@ -131,8 +142,9 @@ def write_png(path, img: np.ndarray) -> None:
 
 def write_map(out_dir, prob: np.ndarray, origin_xy, resolution: float, name: str = "map") -> dict:
     """Write ``name``.pgm/.yaml/.png/.npy. ``prob``: occupancy probabilities (NaN = never observed), row 0 =
-    lowest y; ``origin_xy``: world coordinates of the lower-left corner of cell [0, 0]."""
-    img = map_image(prob)
+    lowest y; ``origin_xy``: world coordinates of the lower-left corner of cell [0, 0]. The images are
+    trinary (:func:`trinary_image`); ``name``.npy keeps the probabilities."""
+    img = trinary_image(prob)
     h, w = img.shape
     pgm = os.path.join(out_dir, f"{name}.pgm")
     with atomic_open(pgm, "wb") as f:
@@ -142,7 +154,7 @@ def write_map(out_dir, prob: np.ndarray, origin_xy, resolution: float, name: str
     write_npy(os.path.join(out_dir, f"{name}.npy"), prob.astype(np.float32))
     yaml = (f"image: {name}.pgm\nresolution: {resolution:.6f}\n"
             f"origin: [{origin_xy[0]:.6f}, {origin_xy[1]:.6f}, 0.000000]\n"
-            f"negate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\n"
+            f"mode: trinary\nnegate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\n"
             f"# {name}.npy: float32 occupancy probabilities, NaN = never observed, row 0 = lowest y,\n"
             f"# cell [r, c] centred at origin + ((c + 0.5) * resolution, (r + 0.5) * resolution)\n"
             f"npy: {name}.npy\nwidth: {w}\nheight: {h}\n")

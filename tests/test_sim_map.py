@@ -40,6 +40,40 @@ def test_exact_odometry_map_recovers_the_walls(sim_exact, tmp_path):
         assert (out / f).exists()
     head = (out / "map.pgm").read_bytes()[:2]
     assert head == b"P5"
+    _check_trinary(out)
+
+
+def _read_pgm(path):
+    data = path.read_bytes()
+    parts, pos = [], 0
+    while len(parts) < 4:                       # magic, width, height, maxval; comments skipped
+        while data[pos:pos + 1].isspace():
+            pos += 1
+        if data[pos:pos + 1] == b"#":
+            pos = data.index(b"\n", pos) + 1
+            continue
+        end = pos
+        while not data[end:end + 1].isspace():
+            end += 1
+        parts.append(data[pos:end])
+        pos = end
+    w, h = int(parts[1]), int(parts[2])
+    return np.frombuffer(data[pos + 1:pos + 1 + w * h], dtype=np.uint8).reshape(h, w)
+
+
+def _check_trinary(out):
+    """map.pgm is map_server's trinary image of map.npy: 0 occupied, 254 free, 205 no evidence either way
+    (never seen, at the prior, or in between); map.yaml says so."""
+    img = _read_pgm(out / "map.pgm")[::-1]      # row 0 = lowest y, as map.npy
+    prob = np.load(out / "map.npy")
+    assert img.shape == prob.shape
+    assert set(np.unique(img).tolist()) <= {0, 205, 254}
+    with np.errstate(invalid="ignore"):
+        assert np.array_equal(img == 0, prob > 0.65)
+        assert np.array_equal(img == 254, prob < 0.196)
+    assert np.all(img[np.isnan(prob) | (prob == 0.5)] == 205)
+    assert (img == 0).any() and (img == 254).any()
+    assert "mode: trinary" in (out / "map.yaml").read_text()
 
 
 def test_drifting_odometry_map_does_not(sim_drift, tmp_path):
