@@ -186,9 +186,16 @@ def cmd_odometry(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from rbpf.evaluate import evaluate_files
+    from rbpf.evaluate import evaluate, read_relations, read_trajectory, relation_errors
 
-    r = evaluate_files(args.trajectory, args.relations)
+    stamps, poses = read_trajectory(args.trajectory)
+    relations = read_relations(args.relations)
+    r = evaluate(stamps, poses, relations)
+    if args.plot:
+        from rbpf.plots import relation_plot
+
+        relation_plot(args.plot, *relation_errors(stamps, poses, relations), r,
+                      title=f"{os.path.basename(args.trajectory)} against {os.path.basename(args.relations)}")
     if args.json:
         print(json.dumps(r, indent=2))
     else:
@@ -282,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("trajectory", help="'t x y theta' trajectory (a run's trajectory.txt)")
     s.add_argument("relations", help="relations file 't1 t2 x y z roll pitch yaw'")
     s.add_argument("--json", action="store_true", help="print the figures as JSON")
+    s.add_argument("--plot", metavar="FILE.png", help="also draw every relation's error against time, the worst "
+                   "marked, and a histogram")
     s.set_defaults(func=cmd_eval)
 
     s = sub.add_parser("simulate", help="make a log with ground truth: walls, a looping path, laser, drifting odometry")

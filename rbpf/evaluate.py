@@ -25,6 +25,13 @@ def _key(s: str) -> str:
         return s
 
 
+def _seconds(s: str) -> float:
+    try:
+        return float(s)
+    except ValueError:
+        return math.nan
+
+
 def read_relations(path):
     """(t1, t2, x, y, yaw) of each line of a relations file ``t1 t2 x y z roll pitch yaw``."""
     rows = []
@@ -39,12 +46,14 @@ def read_relations(path):
     return rows
 
 
-def evaluate(stamps, poses, relations) -> dict:
+def relation_errors(stamps, poses, relations):
+    """(t1, t2, translational error m, rotational error deg) arrays over the relations whose two stamps the
+    trajectory has."""
     index = {}
     for s, p in zip(stamps, poses):
         index.setdefault(s, p)
         index.setdefault(_key(s), p)
-    te, re = [], []
+    rows = []
     for t1, t2, x, y, yaw in relations:
         a = index.get(t1, index.get(_key(t1)))
         b = index.get(t2, index.get(_key(t2)))
@@ -53,9 +62,13 @@ def evaluate(stamps, poses, relations) -> dict:
         d = relative(a, b)
         # error transform: delta*^-1 (+) delta
         ex, ey, et = relative((x, y, yaw), (d[0], d[1], d[2]))
-        te.append(math.hypot(ex, ey))
-        re.append(abs(math.degrees(et)))
-    te, re = np.array(te), np.array(re)
+        rows.append((_seconds(t1), _seconds(t2), math.hypot(ex, ey), abs(math.degrees(et))))
+    r = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return r[:, 0], r[:, 1], r[:, 2], r[:, 3]
+
+
+def evaluate(stamps, poses, relations) -> dict:
+    _, _, te, re = relation_errors(stamps, poses, relations)
     out = {"total": len(relations), "matched": int(te.size),
            "coverage": te.size / len(relations) if relations else 0.0}
     if te.size == 0:

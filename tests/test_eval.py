@@ -39,3 +39,34 @@ def test_eval_cli(tmp_path, capsys):
     (tmp_path / "r.txt").write_text("1.000000 2.000000 1.0 0 0 0 0 0\n")
     assert main(["eval", str(tmp_path / "t.txt"), str(tmp_path / "r.txt"), "--json"]) == 0
     assert '"trans_mean": 0.0' in capsys.readouterr().out
+
+
+def test_eval_plot_draws_the_figures_it_prints(tmp_path, capsys):
+    """--plot writes a PNG whose title carries the same figures the command prints; --json keeps working."""
+    import json
+
+    from rbpf.cli import main
+    from rbpf.evaluate import evaluate, read_relations, read_trajectory, relation_errors
+    from rbpf.plots import relation_plot
+    from rbpf.sim import SimConfig, simulate
+
+    info = simulate(tmp_path / "sim", SimConfig(seed=3, loops=1))
+    traj = tmp_path / "odom.txt"
+    rel = tmp_path / "sim" / "relations.txt"
+    gt = np.loadtxt(tmp_path / "sim" / "ground_truth.txt", dtype=str)
+    with open(traj, "w") as f:                 # the ground truth bent a little: errors to draw
+        for k, (t, x, y, th) in enumerate(gt):
+            f.write(f"{t} {float(x) + 0.001 * k:.6f} {y} {th}\n")
+    png = tmp_path / "err.png"
+    assert main(["eval", str(traj), str(rel), "--json", "--plot", str(png)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    stamps, poses = read_trajectory(traj)
+    relations = read_relations(rel)
+    t1, t2, te, re = relation_errors(stamps, poses, relations)
+    assert te.size == r["matched"] and abs(te.mean() - r["trans_mean"]) < 1e-12
+    assert evaluate(stamps, poses, relations) == r
+    title = relation_plot(tmp_path / "again.png", t1, t2, te, re, r)
+    assert f"translation {r['trans_mean']:.4f} +- {r['trans_std']:.4f} m" in title
+    assert f"rotation {r['rot_mean']:.4f} +- {r['rot_std']:.4f} deg" in title
+    assert info["scans"] > 0
