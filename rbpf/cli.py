@@ -65,6 +65,9 @@ def _report_ranges(m) -> None:
 
 def cmd_map(args) -> int:
     from rbpf.pipeline import MapJob
+    from rbpf.progress import compile_notice
+
+    compile_notice()
 
     cfg = _config_from(args)
     if args.resolution is not None:
@@ -79,6 +82,9 @@ def cmd_map(args) -> int:
 
 def cmd_run(args) -> int:
     from rbpf.pipeline import RunJob
+    from rbpf.progress import compile_notice
+
+    compile_notice()
 
     from rbpf.pipeline import interruptible
 

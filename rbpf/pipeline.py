@@ -59,6 +59,17 @@ def measured_lag(cfg: Config, log: str, skip_bad_lines: bool = False):
     return cfg.replace(odomLag=est.seconds), est
 
 
+def _bar(label, log, cfg, enabled):
+    """The progress bar of a job over the whole log, its total counted only when it is shown."""
+    import sys
+
+    from rbpf.logs import count_scans
+    from rbpf.progress import Progress
+
+    show = sys.stderr.isatty() if enabled is None else bool(enabled)
+    return Progress(label, show, total=count_scans(log, **cfg.source_options()) if show else None)
+
+
 def _has_odometry(log: str, cfg: Config, skip_bad_lines: bool) -> bool:
     """False for a bag with no odometry at all (its first scan cannot be given a pose); CARMEN logs carry
     odometry on every laser line."""
@@ -114,7 +125,6 @@ class MapJob:
     def _integrate(self):
         from rbpf.grid import GridSet
         from rbpf.mapper import integrate_scan
-        from rbpf.progress import Progress
 
         traj = self._trajectory()
         if traj is None and self.cfg.odometry == "none":
@@ -124,7 +134,7 @@ class MapJob:
         grids = GridSet(1, self.cfg.delta, self.cfg.tileShift, prior=self.cfg.lPrior)
         reader = odometry_stream(open_log(self.log, skip_bad_lines=self.skip_bad_lines,
                                           **self.cfg.source_options()), self.cfg)
-        bar = Progress("map", self.progress)
+        bar = _bar("map", self.log, self.cfg, self.progress)
         which = np.zeros(1, dtype=np.int64)
         n = 0
         self.stamps, self.odom = [], []
@@ -599,7 +609,6 @@ class RunJob:
 
     def _filter(self) -> dict:
         from rbpf.filter import ParticleFilter
-        from rbpf.progress import Progress
 
         cfg = self.cfg
         rng = np.random.default_rng(cfg.seed)
@@ -624,7 +633,7 @@ class RunJob:
 
             reader = LaggedOdometry(reader, cfg.odomLag)   # the wheels' clock set to the laser's
         reader = odometry_stream(reader, cfg)
-        bar = Progress("run", self.progress)
+        bar = _bar("run", self.log, cfg, self.progress)
         stamps, odom = [], []
         cache = ScanCache()
         # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.pages)
@@ -674,6 +683,7 @@ class RunJob:
             self.interrupted = self.stop.signal_name
             if pf.updates:
                 self._checkpoint(pf, last_k + 1, history)
+        bar.update(last_k + 1)
         bar.close()
         pf.times["read"] = t_read
         if hasattr(reader, "seconds"):            # kiss-icp odometry (inside the read time)

@@ -33,6 +33,34 @@ def open_log(path, *, skip_bad_lines: bool = False, odom_source: str = "line", s
     return CarmenReader(path, skip_bad_lines=skip_bad_lines, odom_source=odom_source, reverse_fix=reverse_fix)
 
 
+def count_scans(path, **source) -> int | None:
+    """The number of laser messages in a log, for a progress bar's total (None where it cannot be told
+    cheaply); a CARMEN log is read once through, a bag's index gives it."""
+    from rbpf.logs.rosbag import is_bag
+
+    try:
+        if is_bag(path):
+            from rosbags.highlevel import AnyReader
+
+            from rbpf.logs.rosbag import SCAN_TYPE, _bag_root
+
+            with AnyReader([_bag_root(path)]) as r:
+                topic = source.get("scan_topic") or None
+                return sum(c.msgcount for c in r.connections
+                           if c.msgtype == SCAN_TYPE and (topic is None or c.topic == topic)) or None
+        import gzip
+
+        from rbpf.logs.carmen import LASER_TYPES
+
+        heads = tuple(t.encode() + b" " for t in LASER_TYPES)
+        with open(path, "rb") as raw:
+            f = gzip.GzipFile(fileobj=raw) if raw.read(2) == b"\x1f\x8b" else raw
+            raw.seek(0)
+            return sum(1 for line in f if line.startswith(heads)) or None
+    except Exception:
+        return None
+
+
 TOP_SHARE = 1e-3          # the largest reading, repeated by this share of the readings, is a no-return code
 NO_RETURN_SHARE = 5e-3    # a value below it repeated by this share is a candidate code ...
 NO_RETURN_GAP = 1e-3      # ... when fewer than this share of the readings lie between it and the codes above
