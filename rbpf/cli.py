@@ -15,20 +15,31 @@ class UsageError(RbpfError):
     pass
 
 
-def _config_options(p: argparse.ArgumentParser) -> None:
-    from rbpf.config import Config
+def _config_options(p: argparse.ArgumentParser, groups=None) -> None:
+    """Every parameter as an option of its name; those of ``groups`` (all when None) shown in --help, grouped,
+    each with its meaning and default from the configuration's field metadata; the others still accepted."""
+    import dataclasses
 
-    g = p.add_argument_group("parameters (GMapping names; also settable in --config TOML)")
-    g.add_argument("--config", metavar="TOML", help="configuration file; options given here override it")
-    for name in Config.field_names():
-        if name in ("particles", "seed"):
+    from rbpf.config import GROUPS, Config
+
+    p.add_argument("--config", metavar="TOML", help="configuration file (TOML, the parameters' names as keys); "
+                   "options given here override it")
+    shown = GROUPS if groups is None else groups
+    p.usage = f"{p.prog} [LOG] [options]"
+    boxes = {g: p.add_argument_group(f"{g} parameters") for g in GROUPS if g in shown}
+    for f in dataclasses.fields(Config):
+        group, meaning = f.metadata["group"], f.metadata["help"]
+        kind = {"particles": int, "seed": int}.get(f.name)
+        if group not in boxes:
+            p.add_argument(f"--{f.name}", dest=f"cfg_{f.name}", metavar="V", default=None, help=argparse.SUPPRESS,
+                           type=kind)
             continue
-        g.add_argument(f"--{name}", dest=f"cfg_{name}", metavar="V", default=None, help=argparse.SUPPRESS)
-    g.add_argument("--particles", dest="cfg_particles", type=int, metavar="N", default=None,
-                   help="number of particles (30)")
-    g.add_argument("--seed", dest="cfg_seed", type=int, metavar="S", default=None, help="random seed (0)")
-    p.epilog = ("Every parameter is an option of the same name, e.g. --linearUpdate 0.5 --delta 0.05: "
-                + ", ".join(n for n in Config.field_names() if n not in ("particles", "seed")))
+        d = f.default
+        text = "not set" if d is None else ("true" if d is True else "false" if d is False else
+                                            repr(d) if isinstance(d, str) else f"{d:g}" if isinstance(d, float)
+                                            else str(d))
+        boxes[group].add_argument(f"--{f.name}", dest=f"cfg_{f.name}", metavar="V", default=None, type=kind,
+                                  help=f"{meaning} [{text}]".replace("%", "%%"))
 
 
 def _config_from(args):
@@ -273,13 +284,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--poses", default="odometry", metavar="odometry|FILE",
                    help="'odometry' (default) or a 't x y theta' trajectory file (e.g. a run's trajectory.txt)")
     s.add_argument("--resolution", type=float, default=None, metavar="M", help="cell size in metres (delta, 0.05)")
-    _config_options(s)
+    _config_options(s, ("map", "input"))
     s.set_defaults(func=cmd_map)
 
     s = sub.add_parser("odometry", help="scan-matching-only trajectory (kiss-icp) and its map")
     _common_log(s)
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    _config_options(s)
+    _config_options(s, ("odometry", "map", "input"))
     s.set_defaults(func=cmd_odometry)
 
     s = sub.add_parser("convert", help="CARMEN log -> ROS bag, or ROS bag -> CARMEN log")
@@ -288,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bag2: ROS 2 bag folder; bag1: ROS 1 .bag file; carmen: CARMEN text log")
     s.add_argument("--out", required=True, metavar="PATH", help="the bag (folder or .bag) or log to write")
     s.add_argument("--storage", default="sqlite3", choices=["sqlite3", "mcap"], help="ROS 2 storage (sqlite3)")
-    _config_options(s)
+    _config_options(s, ("input",))
     s.set_defaults(func=cmd_convert)
 
     s = sub.add_parser("eval", help="relative-pose error against a benchmark relations file (Kuemmerle 2009)")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 from rbpf.errors import ConfigError
 from rbpf.odometry import SOURCES
@@ -21,92 +21,88 @@ except ModuleNotFoundError:  # pragma: no cover - 3.10
     import tomli as _toml
 
 
+# the groups of rbpf run --help
+FILTER, MOTION, MATCHING, PROPOSAL = "filter", "motion", "scan matching", "proposal and resampling"
+MAP, INPUT, ODOMETRY, OUTPUT = "map", "input", "odometry", "output"
+GROUPS = (FILTER, MOTION, MATCHING, PROPOSAL, MAP, INPUT, ODOMETRY, OUTPUT)
+
+
+def _p(default, group: str, help: str):
+    """A parameter: its default, its group in ``rbpf run --help`` and its one-line meaning (unit, default)."""
+    return field(default=default, metadata={"group": group, "help": help})
+
+
 @dataclass(frozen=True)
 class Config:
-    # filter
-    particles: int = 30
-    seed: int = 0
-    # map
-    delta: float = 0.05                 # cell size (m)
-    maxRange: float | None = None       # readings at or above: no return (from the log when not set)
-    maxUrange: float | None = None      # rays are cut here (from the log when not set)
-    # scan matcher (GMapping names)
-    sigma: float = 0.05                 # hill-climb score exp(-d^2 / (2 sigma^2)), a std. dev. (m), annealed
-    kernelSize: int = 1                 # cells searched around each beam end point
-    lstep: float = 0.05                 # initial linear step of the hill climb (m)
-    astep: float = 0.05                 # initial angular step (rad)
-    iterations: int = 5                 # step halvings
-    coarseSkip: int = 0                 # hill climb: while the score is smoothed, one beam in coarseSkip + 1
-                                        # (3: matching a quarter faster, but a stretch can misalign: off by
-                                        # default; part of the many-particles options, docs/design.md)
-    fitIterations: int = 0              # > 0: the climb's last rounds replaced by at most this many passes of
-                                        # a reweighted least-squares fit to the mode (0: GMapping's climb);
-    fitFrom: int = 2                    # the fit taking over after this many of the climb's step halvings
-                                        # (10 / 2: matching about 2x faster, a little less accurate than the
-                                        # climb: docs/design.md)
-    lsigma: float = 0.075               # likelihood: -d^2 / lsigma per beam (GMapping's form)
-    ogain: float = 3.0                  # weights smoothed: exp((w - wmax) / (ogain * 30)), any particle count
-    lskip: int = 0                      # use one beam in lskip + 1 for matching
-    fullnessThreshold: float = 0.1      # a cell with hits / visits above this is occupied for matching
-    # motion model (odometry model, Probabilistic Robotics 5.4)
-    srr: float = 0.1                    # translation error from translation
-    srt: float = 0.2                    # rotation error from translation (as GMapping's code applies it)
-    str: float = 0.1                    # translation error from rotation (as GMapping's code applies it)
-    stt: float = 0.2                    # rotation error from rotation
-    motionModel: str = "local"          # "local": robot-frame Gaussian; "pr": (rot1, trans, rot2)
-    # update gating
-    linearUpdate: float = 1.0
-    angularUpdate: float = 0.5
-    temporalUpdate: float = -1.0
-    # resampling
-    resampleThreshold: float = 0.5
-    # improved proposal (Grisetti, Stachniss, Burgard 2007)
-    minimumScore: float = 0.0
-    matchGate: float = 8.0              # a scan-match mode beyond this many motion-model sigmas fails (0: off)
-    llsamplerange: float = 0.01
-    llsamplestep: float = 0.01
-    lasamplerange: float = 0.005
-    lasamplestep: float = 0.005
-    proposalRematch: bool = False       # the proposal's grid: every beam's nearest mean hit point kept from the
-                                        # mode (one search a beam), or (true) found anew at each pose, as GMapping
-                                        # (27 searches a beam; as accurate, 7x slower: docs/design.md)
-    # inverse sensor model (log-odds)
-    lOcc: float = 0.85
-    lFree: float = -0.4
-    lPrior: float = 0.0
-    lMin: float = -2.0
-    lMax: float = 3.5
-    noHitStop: bool = True              # a no-return ray clears no log-odds past the first occupied cell
-    particleRays: float = math.inf      # the particles' maps: every ray traced whole (inf), or only the hits'
-                                        # rays, each from this far (m) before its end (0: the end cells alone)
-    mapModel: str = "logodds"           # final map: "logodds" or "counting" (hits / visits)
-    odomSource: str = "line"            # CARMEN: "line" (the laser lines' own odometry; "auto" = "line"),
-                                        # "odom" (ODOM lines interpolated at each scan's time)
-    odomReverseFix: bool = True         # CARMEN: odometry advancing while ODOM's velocity is < 0 is mirrored
-    odomLag: float | None = None        # CARMEN / bags: the scan at time t takes the odometry at t + odomLag (s);
-                                        # measured from the log's turns when not set (rbpf.lag), 0: as logged
-    odomJump: float = 2.0               # odometry steps longer than this (m) between scans are cut out (0: off)
-    refineScans: bool = True            # trajectory.txt: every scan matched against the final map from its
-                                        # composed pose, then against the map of all scans at their refined
-                                        # poses (the composed poses: trajectory.online.txt)
-    loopClosure: bool = True            # the best path's updates as a pose graph, closed where the robot returns
-                                        # (rbpf.loops), before the final map and the refinement
-    tileShift: int = 5                  # tiles of 2**tileShift cells a side
-    # motion input
-    odometry: str = "wheel"             # "wheel" (the log's), "kiss-icp" (scan-to-map), "fused" (kiss-icp seeded by
-                                        # wheel), "none" (no odometry: every scan an update, each particle moving at
-                                        # its own recent velocity)
-    cvSigmaXY: float = 0.02             # odometry "none": error of the constant-velocity prediction per update (m)
-    cvSigmaTheta: float = 0.02          # ... and (rad), added to the srr/srt/str/stt terms of the prediction
-    cvSmooth: int = 5                   # odometry "none": the velocity is the mean over this many updates
-    cvSmoothTurn: int = 5               # ... and the turn rate over this many
-    kissVoxel: float | None = None      # kiss-icp voxel (m); from the laser's range when not set
-    kissThreads: int = 1                # kiss-icp registration threads (1: leave the cores to numba)
-    # ROS bags (ignored for CARMEN logs)
-    scanTopic: str = ""                 # LaserScan topic; "" = the bag's only one
-    odomTopic: str = ""                 # Odometry topic; "" = the bag's only one, else /tf odom -> baseFrame
-    baseFrame: str = ""                 # robot frame; "" = the Odometry child frame, else base_footprint/base_link
-    laserPose: str = ""                 # "x,y,theta" of the laser in baseFrame when /tf_static lacks it
+    particles: int = _p(30, FILTER, 'number of particles')
+    seed: int = _p(0, FILTER, "seed of the run's one random generator: a run is reproducible")
+    delta: float = _p(0.05, MAP, 'cell size (m)')
+    maxRange: float | None = _p(None, MAP, 'readings at or above are no-returns (m; from the log when not set)')
+    maxUrange: float | None = _p(None, MAP, 'rays are cut here (m; from the log when not set)')
+    sigma: float = _p(0.05, MATCHING, "the climb's score exp(-d^2 / (2 sigma^2)), annealed (m)")
+    kernelSize: int = _p(1, MATCHING, "cells searched around each beam's end point")
+    lstep: float = _p(0.05, MATCHING, "the climb's first linear step (m)")
+    astep: float = _p(0.05, MATCHING, "the climb's first angular step (rad)")
+    iterations: int = _p(5, MATCHING, "the climb's step halvings")
+    coarseSkip: int = _p(0, MATCHING,
+                         'while the score is smoothed, the climb uses one beam in coarseSkip + 1 (many particles: 3)')
+    fitIterations: int = _p(0, MATCHING,
+                            "> 0: the climb's last rounds replaced by at most this many least-squares passes (many particles: 10)")
+    fitFrom: int = _p(2, MATCHING, "the fit takes over after this many of the climb's halvings")
+    lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
+    ogain: float = _p(3.0, PROPOSAL, 'weights tempered: exp((w - max w) / (ogain * 30))')
+    lskip: int = _p(0, MATCHING, 'one beam in lskip + 1 used for matching')
+    fullnessThreshold: float = _p(0.1, MATCHING, 'a cell with hits / visits above this is occupied for matching')
+    srr: float = _p(0.1, MOTION, 'translation error from translation (m/m)')
+    srt: float = _p(0.2, MOTION, 'rotation error from translation (rad/m)')
+    str: float = _p(0.1, MOTION, 'translation error from rotation (m/rad)')
+    stt: float = _p(0.2, MOTION, 'rotation error from rotation (rad/rad)')
+    motionModel: str = _p("local", MOTION, "'local' (robot-frame Gaussian) or 'pr' (rot1, trans, rot2)")
+    linearUpdate: float = _p(1.0, MOTION, 'a scan is an update after this much travel (m)')
+    angularUpdate: float = _p(0.5, MOTION, '... or this much turn (rad)')
+    temporalUpdate: float = _p(-1.0, MOTION, '... or this much time (s; < 0: never by time)')
+    resampleThreshold: float = _p(0.5, PROPOSAL, 'resample when Neff < this x particles')
+    minimumScore: float = _p(0.0, PROPOSAL, 'a match scoring at most this falls back to the motion sample')
+    matchGate: float = _p(8.0, PROPOSAL,
+                          'a match farther than this many motion-model sigmas from the odometry fails (0: off)')
+    llsamplerange: float = _p(0.01, PROPOSAL, "the proposal's grid round the mode: half width in x and y (m)")
+    llsamplestep: float = _p(0.01, PROPOSAL, '... its step in x and y (m)')
+    lasamplerange: float = _p(0.005, PROPOSAL, '... half width in angle (rad)')
+    lasamplestep: float = _p(0.005, PROPOSAL, '... its step in angle (rad)')
+    proposalRematch: bool = _p(False, PROPOSAL,
+                               "the proposal searches each beam's nearest hit anew at every pose (GMapping; 7x slower)")
+    lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
+    lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
+    lPrior: float = _p(0.0, MAP, 'log-odds of a cell never seen')
+    lMin: float = _p(-2.0, MAP, 'log-odds clamped at or above')
+    lMax: float = _p(3.5, MAP, 'log-odds clamped at or below')
+    noHitStop: bool = _p(True, MAP, 'a no-return ray clears nothing past the first occupied cell')
+    particleRays: float = _p(math.inf, MAP,
+                             "the particles' maps trace whole rays (inf) or each hit's last metres (m; many particles: 1.5)")
+    mapModel: str = _p("logodds", MAP, "the final map: 'logodds' or 'counting' (hits / visits)")
+    odomSource: str = _p("line", INPUT,
+                         "CARMEN: 'line' (the laser lines' odometry) or 'odom' (ODOM lines interpolated)")
+    odomReverseFix: bool = _p(True, INPUT, "CARMEN: odometry advancing while ODOM's velocity is negative is mirrored")
+    odomLag: float | None = _p(None, INPUT,
+                               'the scan at t takes the odometry at t + odomLag (s; measured from the log when not set)')
+    odomJump: float = _p(2.0, INPUT, 'odometry steps longer than this between scans are cut out (m; 0: off)')
+    refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
+    loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
+    tileShift: int = _p(5, MAP, 'tiles of 2**tileShift cells a side')
+    odometry: str = _p("wheel", ODOMETRY,
+                       "'wheel' (the log's), 'kiss-icp', 'fused' (kiss-icp seeded by wheel), 'none'")
+    cvSigmaXY: float = _p(0.02, ODOMETRY, "odometry 'none': error of the constant-velocity prediction per update (m)")
+    cvSigmaTheta: float = _p(0.02, ODOMETRY, "odometry 'none': ... and its angle (rad)")
+    cvSmooth: int = _p(5, ODOMETRY, "odometry 'none': the velocity is the mean over this many updates")
+    cvSmoothTurn: int = _p(5, ODOMETRY, "odometry 'none': ... and the turn rate over this many")
+    kissVoxel: float | None = _p(None, ODOMETRY, "kiss-icp voxel (m; from the laser's range when not set)")
+    kissThreads: int = _p(1, ODOMETRY, 'kiss-icp threads (0: all cores)')
+    scanTopic: str = _p("", INPUT, "bags: the LaserScan topic ('' = the bag's only one)")
+    odomTopic: str = _p("", INPUT, "bags: the Odometry topic ('' = the bag's only one, else /tf)")
+    baseFrame: str = _p("", INPUT,
+                        "bags: the robot frame ('' = the Odometry child frame, else base_footprint / base_link)")
+    laserPose: str = _p("", INPUT,
+                        "bags: 'x,y,theta' of the laser in baseFrame where /tf_static lacks it (m, m, rad)")
 
     def __post_init__(self):
         checks = [

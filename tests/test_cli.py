@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 
@@ -106,3 +107,27 @@ def test_a_mistyped_option_names_the_nearest(capsys):
     assert "--partcles" in err and "did you mean --particles?" in err
     assert main(["map", "--out", "x", "--resolutoin", "0.1"]) == 2
     assert "did you mean --resolution?" in capsys.readouterr().err
+
+
+def test_run_help_gives_every_parameter_a_meaning_and_default():
+    import dataclasses
+
+    from rbpf.config import Config
+
+    out = subprocess.run([sys.executable, "-m", "rbpf", "run", "--help"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "400"}).stdout
+    lines = out.splitlines()
+    for f in dataclasses.fields(Config):
+        k = next((i for i, ln in enumerate(lines) if ln.strip().startswith(f"--{f.name} ")), None)
+        assert k is not None, f.name
+        text = lines[k]
+        for ln in lines[k + 1:]:
+            if not ln.strip() or ln.strip().startswith("--"):
+                break
+            text += " " + ln.strip()
+        assert f.metadata["help"][:20] in text and text.rstrip().endswith("]"), text
+    assert "motion parameters:" in out and "scan matching parameters:" in out
+    # rbpf map shows only the parameters it uses, and still takes the others
+    out = subprocess.run([sys.executable, "-m", "rbpf", "map", "--help"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "400"}).stdout
+    assert "--delta" in out and "--particles" not in out and "--srr" not in out
