@@ -110,6 +110,22 @@ def map_image(prob: np.ndarray) -> np.ndarray:
     return img[::-1].copy()
 
 
+CROP_MARGIN = 10   # cells kept round the cells with evidence
+
+
+def crop_to_evidence(prob, origin_xy, resolution):
+    """``prob`` cut to the cells with evidence (observed, and not at the prior 0.5: no-return rays leave such
+    cells far beyond the walls) and ``CROP_MARGIN`` cells round them; the origin moved with it."""
+    with np.errstate(invalid="ignore"):
+        ev = np.isfinite(prob) & (prob != 0.5)
+    rows, cols = np.nonzero(ev.any(axis=1))[0], np.nonzero(ev.any(axis=0))[0]
+    if rows.size == 0:
+        return prob, origin_xy
+    r0, r1 = max(rows[0] - CROP_MARGIN, 0), min(rows[-1] + 1 + CROP_MARGIN, prob.shape[0])
+    c0, c1 = max(cols[0] - CROP_MARGIN, 0), min(cols[-1] + 1 + CROP_MARGIN, prob.shape[1])
+    return prob[r0:r1, c0:c1], (origin_xy[0] + c0 * resolution, origin_xy[1] + r0 * resolution)
+
+
 def trinary_image(prob: np.ndarray) -> np.ndarray:
     """The map files' image (row 0 = lowest y in, top row first out), map_server's trinary convention:
     occupied (p > OCCUPIED_THRESH) 0, free (p < FREE_THRESH) 254, and 205 wherever the evidence says neither:
@@ -143,7 +159,9 @@ def write_png(path, img: np.ndarray) -> None:
 def write_map(out_dir, prob: np.ndarray, origin_xy, resolution: float, name: str = "map") -> dict:
     """Write ``name``.pgm/.yaml/.png/.npy. ``prob``: occupancy probabilities (NaN = never observed), row 0 =
     lowest y; ``origin_xy``: world coordinates of the lower-left corner of cell [0, 0]. The images are
-    trinary (:func:`trinary_image`); ``name``.npy keeps the probabilities."""
+    trinary (:func:`trinary_image`); ``name``.npy keeps the probabilities. All are cut to the cells with
+    evidence and a margin (:func:`crop_to_evidence`), the origin with them."""
+    prob, origin_xy = crop_to_evidence(prob, origin_xy, resolution)
     img = trinary_image(prob)
     h, w = img.shape
     pgm = os.path.join(out_dir, f"{name}.pgm")

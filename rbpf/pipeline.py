@@ -703,7 +703,7 @@ class RunJob:
         from rbpf.grid import GridSet
         from rbpf.mapper import integrate_scan
         from rbpf.maps import dense_map, map_quality
-        from rbpf.outputs import write_map, write_text, write_trajectory
+        from rbpf.outputs import crop_to_evidence, write_map, write_text, write_trajectory
 
         pf, cfg = st["pf"], self.cfg
         if pf.updates == 0:
@@ -766,7 +766,7 @@ class RunJob:
             traj = refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
-        prob, origin = dense_map(grids, 0, cfg.mapModel)
+        prob, origin = crop_to_evidence(*dense_map(grids, 0, cfg.mapModel), cfg.delta)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
         self.viz.finish(pf, last, float(st["stamps"][last]), prob, origin, cfg.delta)
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
