@@ -71,7 +71,7 @@ def _report_ranges(m) -> None:
         print(f"ranges: {r['why']}", file=sys.stderr)
     lag = m.get("odometry_lag") or {}
     if lag.get("seconds"):
-        print(f"odometry: {lag['why']}", file=sys.stderr)
+        print(lag['why'], file=sys.stderr)
 
 
 def cmd_map(args) -> int:
