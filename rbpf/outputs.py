@@ -114,10 +114,11 @@ CROP_MARGIN = 10   # cells kept round the cells with evidence
 
 
 def crop_to_evidence(prob, origin_xy, resolution):
-    """``prob`` cut to the cells with evidence (observed, and not at the prior 0.5: no-return rays leave such
-    cells far beyond the walls) and ``CROP_MARGIN`` cells round them; the origin moved with it."""
+    """``prob`` cut to the cells the map calls occupied or free (the trinary image's black and white: the faint
+    evidence that early rays leave past walls not yet seen, and the cells no-return rays crossed without
+    changing them, stay unknown) and ``CROP_MARGIN`` cells round them; the origin moved with it."""
     with np.errstate(invalid="ignore"):
-        ev = np.isfinite(prob) & (prob != 0.5)
+        ev = (prob > OCCUPIED_THRESH) | (prob < FREE_THRESH)
     rows, cols = np.nonzero(ev.any(axis=1))[0], np.nonzero(ev.any(axis=0))[0]
     if rows.size == 0:
         return prob, origin_xy

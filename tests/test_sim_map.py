@@ -74,10 +74,11 @@ def _check_trinary(out):
     assert np.all(img[np.isnan(prob) | (prob == 0.5)] == 205)
     assert (img == 0).any() and (img == 254).any()
     assert "mode: trinary" in (out / "map.yaml").read_text()
-    # cut to the cells with evidence and a margin of CROP_MARGIN cells
+    # cut to the cells drawn occupied or free and a margin of CROP_MARGIN cells
     from rbpf.outputs import CROP_MARGIN
 
-    ev = np.isfinite(prob) & (prob != 0.5)
+    with np.errstate(invalid="ignore"):
+        ev = (prob > 0.65) | (prob < 0.196)
     rows, cols = np.nonzero(ev.any(axis=1))[0], np.nonzero(ev.any(axis=0))[0]
     assert rows[0] <= CROP_MARGIN and prob.shape[0] - 1 - rows[-1] <= CROP_MARGIN
     assert cols[0] <= CROP_MARGIN and prob.shape[1] - 1 - cols[-1] <= CROP_MARGIN
