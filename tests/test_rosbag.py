@@ -61,9 +61,11 @@ def test_same_slam_result_from_bag_and_log(bags, tmp_path):
     assert (tmp_path / "map" / "map.pgm").exists()
 
 
-def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False, scans_only=False):
+def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False, scans_only=False, mcap=False,
+                  intensities=False, odom_topic=False):
     """A ROS 2 bag written here: /scan (odd readings), odometry only on /tf, the mount on /tf_static; with
-    ``scans_only``, /scan and an unrelated /rosout topic alone."""
+    ``scans_only``, /scan and an unrelated /rosout topic alone; ``mcap``: the mcap storage instead of sqlite3;
+    ``intensities``: scans with intensities; ``odom_topic``: the odometry on a nav_msgs/Odometry topic, no /tf."""
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -82,7 +84,10 @@ def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=Fals
         q = Q(x=sr * cy, y=-sr * sy if roll else 0.0, z=cr * sy, w=cr * cy)
         return TFS(header=hdr(t, parent), child_frame_id=child, transform=Tr(translation=V(x=x, y=y, z=0.3), rotation=q))
 
-    with Writer(path, version=9) as w:
+    from rosbags.rosbag2 import StoragePlugin
+
+    plugin = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
         cs = w.add_connection("/scan", LS.__msgtype__, typestore=ts)
         if scans_only:
             Str = T["std_msgs/msg/String"]
@@ -95,15 +100,31 @@ def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=Fals
         if with_static and not scans_only:
             st = TFM(transforms=[tf(100.0, "base_link", "laser", 0.2, -0.1, 0.05, roll=math.pi if flipped else 0.0)])
             w.write(cst, 100_000_000_000, ts.serialize_cdr(st, TFM.__msgtype__))
+        if odom_topic:
+            Od = T["nav_msgs/msg/Odometry"]
+            co = w.add_connection("/odom", Od.__msgtype__, typestore=ts)
         for k in range(0 if scans_only else 11):   # odometry at 10 Hz: x = t - 100, yaw = 0.1 (t - 100)
             t = 100.0 + 0.1 * k
             m = TFM(transforms=[tf(t, "odom", "base_link", t - 100.0, 0.0, 0.1 * (t - 100.0))])
+            if odom_topic:
+                tr = m.transforms[0]
+                pose = T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](
+                        x=tr.transform.translation.x, y=0.0, z=0.0), orientation=tr.transform.rotation),
+                    covariance=np.zeros(36))
+                twist = T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
+                    covariance=np.zeros(36))
+                od = Od(header=hdr(t, "odom"), child_frame_id="base_link", pose=pose, twist=twist)
+                w.write(co, int(round(t * 1e9)), ts.serialize_cdr(od, Od.__msgtype__))
+                continue
             w.write(ct, int(round(t * 1e9)), ts.serialize_cdr(m, TFM.__msgtype__))
         for k in range(3):                     # scans between odometry samples
             t = 100.25 + 0.3 * k
             r = np.array([1.0, np.inf, np.nan, 0.01, 35.0, 2.5], dtype=np.float32)
             m = LS(header=hdr(t, "laser"), angle_min=-0.5, angle_max=0.5, angle_increment=0.2, time_increment=0.0,
-                   scan_time=0.0, range_min=0.05, range_max=30.0, ranges=r, intensities=np.zeros(0, np.float32))
+                   scan_time=0.0, range_min=0.05, range_max=30.0, ranges=r,
+                   intensities=np.full(r.size if intensities else 0, 100.0, np.float32))
             w.write(cs, int(round(t * 1e9)), ts.serialize_cdr(m, LS.__msgtype__))
 
 
@@ -193,3 +214,18 @@ def test_unreadable_bag_names_the_reason(tmp_path, capsys):
     assert main(["map", str(bad), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
     assert "cannot open as a ROS bag: " in err and not err.rstrip().endswith("ROS bag:"), err
+
+
+@pytest.mark.parametrize("shape", [{"mcap": True}, {"intensities": True}, {"odom_topic": True}])
+def test_recorder_shapes_read_the_same_scans(tmp_path, shape):
+    """Shapes real recorders make: mcap storage, scans with intensities, odometry on a topic without /tf (and
+    so no mount on /tf_static either): the same scans and odometry as the plain handmade bag."""
+    _handmade_bag(tmp_path / "plain")
+    _handmade_bag(tmp_path / "b", **shape)
+    want = list(open_log(tmp_path / "plain"))
+    got = list(open_log(tmp_path / "b"))
+    assert [s.stamp_str for s in got] == [s.stamp_str for s in want]
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a.odom, b.odom, atol=1e-9)
+        assert np.array_equal(np.isnan(a.ranges), np.isnan(b.ranges))
+        np.testing.assert_array_equal(a.ranges[~np.isnan(a.ranges)], b.ranges[~np.isnan(b.ranges)])
