@@ -177,10 +177,12 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
             scan_matching: bool = True):
     """Run the raw-odometry mapper, the filter and (``scan_matching``) kiss-icp alone on ``log`` into
     ``out_dir``/odometry, /filter, /scan_matching, and write ``compare.png`` and ``compare.json``."""
-    from rbpf.evaluate import evaluate_files
+    from rbpf.accuracy import evaluate_files
     from rbpf.maps import map_quality
     from rbpf.outputs import ensure_dir, read_map, write_json, write_png
-    from rbpf.pipeline import MapJob, RunJob, effective_config, resolve_log
+    from rbpf.mapjob import MapJob
+    from rbpf.pipeline import RunJob
+    from rbpf.prepare import effective_config, resolve_log
 
     log = resolve_log(log)
     ensure_dir(out_dir)

@@ -13,13 +13,15 @@ import math
 from dataclasses import dataclass, field, fields
 
 from rbpf.errors import ConfigError
-from rbpf.odometry import SOURCES
 
 try:  # Python 3.11+
     import tomllib as _toml
 except ModuleNotFoundError:  # pragma: no cover - 3.10
     import tomli as _toml
 
+
+# the motion inputs: the log's wheel odometry, kiss-icp's registration, kiss-icp seeded by the wheels, none
+ODOMETRY_SOURCES = ("wheel", "kiss-icp", "fused", "none")
 
 # the groups of rbpf run --help
 FILTER, MOTION, MATCHING, PROPOSAL = "filter", "motion", "scan matching", "proposal and resampling"
@@ -126,7 +128,7 @@ class Config:
             ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
             ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
             ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
-            ("odometry", self.odometry in SOURCES, "must be " + ", ".join(f"'{x}'" for x in SOURCES)),
+            ("odometry", self.odometry in ODOMETRY_SOURCES, "must be " + ", ".join(f"'{x}'" for x in ODOMETRY_SOURCES)),
             ("cvSigmaXY", self.cvSigmaXY > 0, "must be > 0 metres"),
             ("cvSigmaTheta", self.cvSigmaTheta > 0, "must be > 0 radians"),
             ("cvSmooth", self.cvSmooth >= 1, "must be at least 1 update"),
@@ -200,7 +202,12 @@ class Config:
         return {"odom_source": self.odomSource, "reverse_fix": self.odomReverseFix, "scan_topic": self.scanTopic,
                 "odom_topic": self.odomTopic,
                 "base_frame": self.baseFrame, "laser_pose": self.laser_pose(),
-                "needs_odometry": self.odometry in ("wheel", "fused")}
+                "needs_odometry": self.uses_wheels}
+
+    @property
+    def uses_wheels(self) -> bool:
+        """Whether the filter's motion input is the log's wheel odometry (alone or seeding kiss-icp)."""
+        return self.odometry in ("wheel", "fused")
 
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)

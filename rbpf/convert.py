@@ -165,7 +165,7 @@ def write_carmen(scans, path, *, max_range: float) -> dict:
 
 def convert(log, out, to: str, cfg, skip_bad_lines: bool = False, storage: str = "sqlite3") -> dict:
     from rbpf.logs import open_log
-    from rbpf.pipeline import effective_config, resolve_log
+    from rbpf.prepare import effective_config, resolve_log
 
     log = resolve_log(log)
     cfg = effective_config(cfg, log, skip_bad_lines)

@@ -15,11 +15,9 @@ import numpy as np
 
 from rbpf.poses import compose, relative
 
-SOURCES = ("wheel", "kiss-icp", "fused", "none")
-
 # motion-model noise when the motion input is kiss-icp alone (used when srr/srt/str/stt are all left at
 # GMapping's wheel-odometry defaults): scan-to-map registration drifts less than wheels where it converges, so
-# the proposal is narrower. Not for "fused", which keeps the wheel noise (see rbpf.pipeline.effective_config)
+# the proposal is narrower. Not for "fused", which keeps the wheel noise (see rbpf.prepare.effective_config)
 NOISE_KEYS = ("srr", "srt", "str", "stt")
 KISS_MOTION_NOISE = {"srr": 0.05, "srt": 0.1, "str": 0.05, "stt": 0.1}
 
@@ -44,7 +42,7 @@ def scan_points(scan, max_range: float, max_urange: float) -> np.ndarray:
 
 def odometry_stream(reader, cfg):
     """The scans of ``reader`` with ``odom`` from ``cfg.odometry``; the reader itself when that is "wheel" or
-    "none" (the filter predicts each scan's motion itself: :class:`rbpf.pipeline.ConstantVelocity`)."""
+    "none" (the filter predicts each scan's motion itself: :class:`rbpf.prediction.ConstantVelocity`)."""
     if cfg.odometry in ("wheel", "none"):
         return reader
     return KissStream(reader, cfg)

@@ -19,7 +19,7 @@ import tempfile
 
 
 def _cases(tmp: str) -> list:
-    from rbpf.pipeline import sample_log_path
+    from rbpf.prepare import sample_log_path
 
     with gzip.open(sample_log_path(), "rt") as f:
         lines = f.read().splitlines(True)

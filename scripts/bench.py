@@ -40,7 +40,7 @@ out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "i
        "scans": m["scans"], "updates": m["updates"], "resamplings": m["resamplings"],
        "stages_s": m["stages_s"], "maps_mb_peak": m["maps_mb_peak"], "log_duration_s": None}
 if args.get("relations"):
-    from rbpf.evaluate import evaluate_files
+    from rbpf.accuracy import evaluate_files
     out["eval"] = evaluate_files(os.path.join(args["out"], "trajectory.txt"), args["relations"])
 from rbpf.logs import open_log
 first = last = None
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     result = {"log": a.log, "config": base, "runs": rows}
     with tempfile.TemporaryDirectory() as tmp:
         if not a.no_compile:
-            from rbpf.pipeline import sample_log_path
+            from rbpf.prepare import sample_log_path
 
             cold_env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cold"))
             small = {"particles": 1, **base}

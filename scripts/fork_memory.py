@@ -14,7 +14,7 @@ from rbpf.config import Config
 from rbpf.grid import GridSet
 from rbpf.logs import open_log
 from rbpf.mapper import integrate_scan
-from rbpf.pipeline import effective_config, sensor_model
+from rbpf.prepare import effective_config, sensor_model
 
 
 def main(argv=None):

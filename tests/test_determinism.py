@@ -77,17 +77,20 @@ def test_resume_equals_uninterrupted_sample(tmp_path):
 def test_kept_beams_equal_the_log_read_again(tmp_path, monkeypatch):
     """The final map and the refinement read the beams the filter kept; with no room to keep them they read
     the log again, and every output is the same."""
-    import rbpf.pipeline as P
+    import rbpf.scanstore as S
     from rbpf.config import Config
+    from rbpf.logs import open_log
+    from rbpf.pipeline import RunJob
+    from rbpf.prepare import sample_log_path
 
     cfg = Config(particles=5, seed=2)
     kept, again = tmp_path / "kept", tmp_path / "again"
-    P.RunJob(None, kept, cfg, progress=False).run()
-    monkeypatch.setattr(P, "SCAN_CACHE_BYTES", 0)
-    cache = P.ScanCache()
-    cache.add(next(iter(P.open_log(P.sample_log_path()))))
+    RunJob(None, kept, cfg, progress=False).run()
+    monkeypatch.setattr(S, "SCAN_CACHE_BYTES", 0)
+    cache = S.ScanCache()
+    cache.add(next(iter(open_log(sample_log_path()))))
     assert cache.full and not cache.items
-    P.RunJob(None, again, cfg, progress=False).run()
+    RunJob(None, again, cfg, progress=False).run()
     _same(kept, again)
     assert (kept / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()
 
@@ -97,9 +100,9 @@ def test_scan_cache_gives_back_every_scan_it_kept(monkeypatch):
     (float32 ranges), in order."""
     import types
 
-    import rbpf.pipeline as P
+    from rbpf.scanstore import ScanCache
 
-    monkeypatch.setattr(P.ScanCache, "CHUNK", 50)
+    monkeypatch.setattr(ScanCache, "CHUNK", 50)
     rng = np.random.default_rng(4)
     scans = []
     for k in range(40):
@@ -107,7 +110,7 @@ def test_scan_cache_gives_back_every_scan_it_kept(monkeypatch):
         angles = np.linspace(-1.0, 1.0, nb) if k % 7 else np.linspace(-2.0, 2.0, nb)
         scans.append(types.SimpleNamespace(ranges=rng.uniform(0.0, 30.0, nb), angles=angles,
                                            laser_pose=rng.normal(size=3)))
-    cache = P.ScanCache()
+    cache = ScanCache()
     for s in scans:
         cache.add(s)
     assert not cache.full and len(cache.items) == len(scans)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rbpf.cli import main
-from rbpf.evaluate import evaluate, evaluate_files, read_relations
+from rbpf.accuracy import evaluate, evaluate_files, read_relations
 from rbpf.logs import open_log
 
 
@@ -216,7 +216,8 @@ WORLDS = {   # simulated logs unlike the ring: name -> (simulator options, bound
 @pytest.mark.parametrize("name", sorted(WORLDS))
 def test_filter_on_worlds_unlike_the_ring(name, tmp_path):
     from rbpf.config import Config
-    from rbpf.pipeline import MapJob, RunJob
+    from rbpf.mapjob import MapJob
+    from rbpf.pipeline import RunJob
     from rbpf.sim import SimConfig, simulate
 
     opts, bound = WORLDS[name]

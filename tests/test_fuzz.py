@@ -8,7 +8,7 @@ import pytest
 
 from rbpf.errors import InputError, LogFormatError
 from rbpf.logs import open_log
-from rbpf.pipeline import sample_log_path
+from rbpf.prepare import sample_log_path
 
 N_CASES = 3000
 

@@ -7,8 +7,8 @@ import pytest
 
 from rbpf.cli import main
 from rbpf.config import Config
-from rbpf.evaluate import evaluate_files
-from rbpf.pipeline import effective_config
+from rbpf.accuracy import evaluate_files
+from rbpf.prepare import effective_config
 
 from conftest import without_odometry
 

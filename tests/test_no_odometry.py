@@ -8,8 +8,9 @@ import pytest
 
 from rbpf.cli import main
 from rbpf.config import Config
-from rbpf.evaluate import evaluate_files
-from rbpf.pipeline import ConstantVelocity, RunJob
+from rbpf.accuracy import evaluate_files
+from rbpf.pipeline import RunJob
+from rbpf.prediction import ConstantVelocity
 
 from conftest import without_odometry
 

@@ -1,7 +1,7 @@
 """The progress bar: scans done of the total with the rate, silent when asked; the total counted from the log."""
 
 from rbpf.logs import count_scans, open_log
-from rbpf.pipeline import sample_log_path
+from rbpf.prepare import sample_log_path
 from rbpf.progress import Progress
 
 

@@ -1,0 +1,129 @@
+"""After the filter: the trajectory of every scan from the best path, the map along a trajectory, and the
+refinement of a trajectory against a map."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rbpf.poses import wrap
+from rbpf.prepare import sensor_model
+from rbpf.scanstore import scan_source
+
+
+def compose_trajectory(update_scans, update_poses, odom):
+    """A pose for every scan: the pose at the last update composed with the odometry increment since."""
+
+    n = odom.shape[0]
+    out = np.empty((n, 3))
+    u = np.searchsorted(update_scans, np.arange(n), side="right") - 1
+    u = np.maximum(u, 0)
+    base = update_poses[u]
+    ob = odom[update_scans[u]]
+    c, s = np.cos(ob[:, 2]), np.sin(ob[:, 2])
+    dx, dy = odom[:, 0] - ob[:, 0], odom[:, 1] - ob[:, 1]
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    dt = odom[:, 2] - ob[:, 2]
+    cb, sb = np.cos(base[:, 2]), np.sin(base[:, 2])
+    out[:, 0] = base[:, 0] + cb * lx - sb * ly
+    out[:, 1] = base[:, 1] + sb * lx + cb * ly
+    out[:, 2] = [wrap(v) for v in base[:, 2] + dt]
+    return out
+
+
+def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
+    """One map with every scan (a log path, read in order, or an iterable of scans) integrated at
+    ``poses[k]`` (``log_odds=False``: a map to match against, without log-odds)."""
+    from rbpf.grid import GridSet
+    from rbpf.mapper import integrate_scan
+
+    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=log_odds, occ_thr=cfg.fullnessThreshold)
+    model = sensor_model(cfg)
+    which = np.zeros(1, dtype=np.int64)
+    poses = np.asarray(poses, dtype=np.float64)
+    for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):
+        if k >= poses.shape[0]:
+            break
+        integrate_scan(grids, which, poses[k][None], scan.laser_pose, scan.ranges, scan.angles, model)
+    return grids
+
+
+# refinement climbs: one beam in 4 while the score is smoothed (as accurate as every beam, a fifth faster)
+REFINE_COARSE = 4
+
+
+def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
+    """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
+    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose.
+
+    The start is a pose the filter has matched already (to a few centimetres), so the climb starts at half
+    the filter's steps with one halving fewer: the same finest step, a third fewer evaluations, and no loss
+    of accuracy. It is the whole climb whatever ``fitIterations`` says: these climbs set the trajectory's
+    last millimetres, which the fit does not reach (docs/design.md)."""
+    import numba
+
+    from rbpf.filter import CLIMB_GROUPS_PER_THREAD
+    from rbpf.refine import refine_batch
+    from scanmatch.score import PatchSlots, used_beams
+
+    if grids.occ_thr != cfg.fullnessThreshold:
+        raise ValueError(f"the map's cells are occupied above {grids.occ_thr}, the matcher's above "
+                         f"{cfg.fullnessThreshold}")
+    out = traj.copy()
+    rows = []
+    patches = PatchSlots(CLIMB_GROUPS_PER_THREAD * numba.get_num_threads())
+    if cfg.iterations >= 1:
+        lstep, astep, iterations = 0.5 * cfg.lstep, 0.5 * cfg.astep, cfg.iterations - 1
+    else:
+        lstep, astep, iterations = cfg.lstep, cfg.astep, cfg.iterations
+
+    def flush(rows):
+        if not rows:
+            return
+        n = max(r[1][0].size for r in rows)
+        S = len(rows)
+        B = np.zeros((4, S, max(n, 1)))
+        counts = np.zeros(S, dtype=np.int64)
+        mounts = np.zeros((S, 3))
+        idx = np.array([r[0] for r in rows], dtype=np.int64)
+        for q, (k, arrs, mount) in enumerate(rows):
+            m = arrs[0].size
+            counts[q] = m
+            for c in range(4):
+                B[c, q, :m] = arrs[c]
+            mounts[q] = mount
+        new = refine_batch(grids.pool, grids.state, grids.tables[0], grids.tox, grids.toy, grids.tile_shift,
+                           grids.resolution, np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts,
+                           cfg.kernelSize, cfg.sigma, cfg.lsigma, lstep, astep, iterations, cfg.minimumScore,
+                           REFINE_COARSE, *patches.get(max(n, 1)))
+        out[idx] = new
+
+    for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):
+        if k >= out.shape[0]:
+            break
+        rows.append((k, used_beams(scan.ranges, scan.angles, model.max_range, model.max_urange, cfg.lskip,
+                                   cfg.delta), np.asarray(scan.laser_pose, dtype=np.float64)))
+        if len(rows) >= batch:
+            flush(rows)
+            rows = []
+    flush(rows)
+    return out
+
+
+def final_map(scans, cfg, update_scans, update_poses, skip_bad_lines=False):
+    """The final map: the scans of the updates (indices ``update_scans``, increasing) integrated once more by
+    the known-pose mapper at ``update_poses``, read in one pass over ``scans`` (kept beams or the log)."""
+    from rbpf.grid import GridSet
+    from rbpf.mapper import integrate_scan
+
+    grids = GridSet(1, cfg.delta, cfg.tileShift, prior=cfg.lPrior, occ_thr=cfg.fullnessThreshold)
+    model = sensor_model(cfg)
+    pose_of = dict(zip(update_scans.tolist(), update_poses))
+    which = np.zeros(1, dtype=np.int64)
+    last = int(update_scans[-1])
+    for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):
+        if k > last:
+            break
+        p = pose_of.get(k)
+        if p is not None:
+            integrate_scan(grids, which, p[None], scan.laser_pose, scan.ranges, scan.angles, model)
+    return grids
