@@ -75,7 +75,7 @@ def _report_ranges(m) -> None:
 
 
 def cmd_map(args) -> int:
-    from rbpf.pipeline import MapJob
+    from rbpf.mapjob import MapJob
     from rbpf.progress import compile_notice
 
     compile_notice()
@@ -92,12 +92,12 @@ def cmd_map(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from rbpf.pipeline import RunJob
+    from rbpf import api
     from rbpf.progress import compile_notice
 
     compile_notice()
 
-    from rbpf.pipeline import interruptible
+    from rbpf.stopping import interruptible
 
     if args.resume:
         if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
@@ -108,8 +108,8 @@ def cmd_run(args) -> int:
     cfg = _config_from(args)
     viz = _visualizer(args)
     with interruptible() as stop:
-        m = RunJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, stop=stop, visualizer=viz,
-                   checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).run()
+        m = api.run(args.log, args.out, config=cfg, progress=None, skip_bad_lines=args.skip_bad_lines, stop=stop,
+                    visualizer=viz, checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).metrics
     _report_skipped(m)
     _report_ranges(m)
     for j in m.get("odometry_jumps", []):
@@ -190,7 +190,7 @@ def cmd_convert(args) -> int:
 
 
 def cmd_odometry(args) -> int:
-    from rbpf.pipeline import MapJob
+    from rbpf.mapjob import MapJob
 
     cfg = _config_from(args)
     if cfg.odometry == "wheel":
@@ -203,7 +203,7 @@ def cmd_odometry(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from rbpf.evaluate import evaluate, read_relations, read_trajectory, relation_errors
+    from rbpf.accuracy import evaluate, read_relations, read_trajectory, relation_errors
 
     stamps, poses = read_trajectory(args.trajectory)
     relations = read_relations(args.relations)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rbpf.cli import main
-from rbpf.evaluate import evaluate
+from rbpf.accuracy import evaluate
 
 
 def test_hand_computed_example():
@@ -46,7 +46,7 @@ def test_eval_plot_draws_the_figures_it_prints(tmp_path, capsys):
     import json
 
     from rbpf.cli import main
-    from rbpf.evaluate import evaluate, read_relations, read_trajectory, relation_errors
+    from rbpf.accuracy import evaluate, read_relations, read_trajectory, relation_errors
     from rbpf.plots import relation_plot
     from rbpf.sim import SimConfig, simulate
 

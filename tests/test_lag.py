@@ -88,7 +88,7 @@ def test_filter_on_a_log_whose_odometry_runs_ahead(tmp_path):
     applied at the defaults, the filter is as good as on a log without the offset; taken as logged, the
     proposal starts each turn's match a third of a radian off."""
     from rbpf.config import Config
-    from rbpf.evaluate import evaluate_files
+    from rbpf.accuracy import evaluate_files
     from rbpf.pipeline import RunJob
     from rbpf.sim import SimConfig, simulate
 

@@ -126,7 +126,7 @@ def test_loop_closure_keeps_a_simulated_run_within_bounds(tmp_path):
     """On the simulator's loops (ground truth known) the closed path's relations are as good as the filter's
     own, and the back end finds closures there."""
     from rbpf.config import Config
-    from rbpf.evaluate import evaluate_files
+    from rbpf.accuracy import evaluate_files
     from rbpf.pipeline import RunJob
     from rbpf.sim import SimConfig, simulate
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rbpf.evaluate import evaluate_files
+from rbpf.accuracy import evaluate_files
 from rbpf.poses import relative
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "relations_from_corrected.py"
