@@ -46,65 +46,93 @@ class Config:
     lstep: float = _p(0.05, MATCHING, "the climb's first linear step (m)")
     astep: float = _p(0.05, MATCHING, "the climb's first angular step (rad)")
     iterations: int = _p(5, MATCHING, "the climb's step halvings")
-    coarseSkip: int = _p(0, MATCHING,
-                         'while the score is smoothed, the climb uses one beam in coarseSkip + 1 (many particles: 3)')
-    fitIterations: int = _p(0, MATCHING,
-                            "> 0: the climb's last rounds replaced by at most this many least-squares passes (many particles: 10)")
-    fitFrom: int = _p(2, MATCHING, "the fit takes over after this many of the climb's halvings")
     lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
     ogain: float = _p(3.0, PROPOSAL, 'weights tempered: exp((w - max w) / (ogain * 30))')
     lskip: int = _p(0, MATCHING, 'one beam in lskip + 1 used for matching')
-    fullnessThreshold: float = _p(0.1, MATCHING, 'a cell with hits / visits above this is occupied for matching')
     srr: float = _p(0.1, MOTION, 'translation error from translation (m/m)')
     srt: float = _p(0.2, MOTION, 'rotation error from translation (rad/m)')
     str: float = _p(0.1, MOTION, 'translation error from rotation (m/rad)')
     stt: float = _p(0.2, MOTION, 'rotation error from rotation (rad/rad)')
-    motionModel: str = _p("local", MOTION, "'local' (robot-frame Gaussian) or 'pr' (rot1, trans, rot2)")
     linearUpdate: float = _p(1.0, MOTION, 'a scan is an update after this much travel (m)')
     angularUpdate: float = _p(0.5, MOTION, '... or this much turn (rad)')
     temporalUpdate: float = _p(-1.0, MOTION, '... or this much time (s; < 0: never by time)')
     resampleThreshold: float = _p(0.5, PROPOSAL, 'resample when Neff < this x particles')
     minimumScore: float = _p(0.0, PROPOSAL, 'a match scoring at most this falls back to the motion sample')
-    matchGate: float = _p(8.0, PROPOSAL,
-                          'a match farther than this many motion-model sigmas from the odometry fails (0: off)')
     llsamplerange: float = _p(0.01, PROPOSAL, "the proposal's grid round the mode: half width in x and y (m)")
-    llsamplestep: float = _p(0.01, PROPOSAL, '... its step in x and y (m)')
     lasamplerange: float = _p(0.005, PROPOSAL, '... half width in angle (rad)')
-    lasamplestep: float = _p(0.005, PROPOSAL, '... its step in angle (rad)')
-    proposalRematch: bool = _p(False, PROPOSAL,
-                               "the proposal searches each beam's nearest hit anew at every pose (GMapping; 7x slower)")
     lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
     lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
-    lPrior: float = _p(0.0, MAP, 'log-odds of a cell never seen')
-    lMin: float = _p(-2.0, MAP, 'log-odds clamped at or above')
-    lMax: float = _p(3.5, MAP, 'log-odds clamped at or below')
-    noHitStop: bool = _p(True, MAP, 'a no-return ray clears nothing past the first occupied cell')
-    particleRays: float = _p(math.inf, MAP,
-                             "the particles' maps trace whole rays (inf) or each hit's last metres (m; many particles: 1.5)")
-    mapModel: str = _p("logodds", MAP, "the final map: 'logodds' or 'counting' (hits / visits)")
-    odomSource: str = _p("line", INPUT,
-                         "CARMEN: 'line' (the laser lines' odometry) or 'odom' (ODOM lines interpolated)")
-    odomReverseFix: bool = _p(True, INPUT, "CARMEN: odometry advancing while ODOM's velocity is negative is mirrored")
     odomLag: float | None = _p(None, INPUT,
                                'the scan at t takes the odometry at t + odomLag (s; measured from the log when not set)')
-    odomJump: float = _p(2.0, INPUT, 'odometry steps longer than this between scans are cut out (m; 0: off)')
     refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
     loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
-    tileShift: int = _p(5, MAP, 'tiles of 2**tileShift cells a side')
     odometry: str = _p("wheel", ODOMETRY,
                        "'wheel' (the log's), 'kiss-icp', 'fused' (kiss-icp seeded by wheel), 'none'")
-    cvSigmaXY: float = _p(0.02, ODOMETRY, "odometry 'none': error of the constant-velocity prediction per update (m)")
-    cvSigmaTheta: float = _p(0.02, ODOMETRY, "odometry 'none': ... and its angle (rad)")
-    cvSmooth: int = _p(5, ODOMETRY, "odometry 'none': the velocity is the mean over this many updates")
-    cvSmoothTurn: int = _p(5, ODOMETRY, "odometry 'none': ... and the turn rate over this many")
-    kissVoxel: float | None = _p(None, ODOMETRY, "kiss-icp voxel (m; from the laser's range when not set)")
-    kissThreads: int = _p(1, ODOMETRY, 'kiss-icp threads (0: all cores)')
     scanTopic: str = _p("", INPUT, "bags: the LaserScan topic ('' = the bag's only one)")
     odomTopic: str = _p("", INPUT, "bags: the Odometry topic ('' = the bag's only one, else /tf)")
     baseFrame: str = _p("", INPUT,
                         "bags: the robot frame ('' = the Odometry child frame, else base_footprint / base_link)")
     laserPose: str = _p("", INPUT,
                         "bags: 'x,y,theta' of the laser in baseFrame where /tf_static lacks it (m, m, rad)")
+
+    # ---- fixed choices: named here, not keys. Each was a switch or a tuning that the measurements across the
+    # logs and the simulator's worlds left at one value (docs/design.md says why, one paragraph each) ----------
+    motionModel = "local"        # the robot-frame Gaussian odometry model; 'pr' (rot1, trans, rot2) was no better
+    proposalRematch = False      # the proposal reuses the climb's nearest hits (GMapping's rematch: 7x slower)
+    odomSource = "line"          # CARMEN: the laser lines' odometry, as GMapping reads it
+    odomReverseFix = True        # CARMEN: odometry advancing while ODOM's velocity is negative is mirrored
+    cvSigmaXY = 0.02             # odometry 'none': error of the constant-velocity prediction per update (m)
+    cvSigmaTheta = 0.02          # ... and of its angle (rad)
+    cvSmooth = 5                 # ... the velocity and turn rate: the mean over this many updates
+    cvSmoothTurn = 5
+    tileShift = 5                # tiles of 32 x 32 cells
+    fitFrom = 2                  # many particles: the fit takes over after this many of the climb's halvings
+    mapModel = "logodds"         # the final map's cells: log-odds (not hits / visits)
+    kissThreads = 1              # kiss-icp on one thread (the filter's kernels take the cores)
+    kissVoxel = None             # kiss-icp's voxel: from the laser's range
+    lPrior = 0.0                 # log-odds of a cell never seen
+    lMin, lMax = -2.0, 3.5       # log-odds clamped to these
+    noHitStop = True             # a no-return ray clears nothing past the first occupied cell
+    odomJump = 2.0               # odometry steps longer than this between scans are cut out (m)
+    fullnessThreshold = 0.1      # a cell with hits / visits above this is occupied for matching
+    matchGate = 8.0              # a match farther than this many motion-model sigmas from the odometry fails
+
+    # many particles (at least MANY_PARTICLES): cheaper matching and smaller particle maps, chosen by the count
+    MANY_PARTICLES = 100
+
+    @property
+    def many_particles(self) -> bool:
+        return self.particles >= self.MANY_PARTICLES
+
+    @property
+    def fitIterations(self) -> int:
+        """> 0: the climb's last rounds replaced by at most this many least-squares passes."""
+        return 10 if self.many_particles else 0
+
+    @property
+    def coarseSkip(self) -> int:
+        """While the score is smoothed, the climb uses one beam in coarseSkip + 1."""
+        return 3 if self.many_particles else 0
+
+    @property
+    def particleRays(self) -> float:
+        """The particles' maps trace whole rays (inf) or each hit's last metres."""
+        return 1.5 if self.many_particles else math.inf
+
+    @property
+    def llsamplestep(self) -> float:
+        """The proposal's grid is the mode and one step either side in x and y."""
+        return self.llsamplerange
+
+    @property
+    def lasamplestep(self) -> float:
+        return self.lasamplerange
+
+    def matching(self) -> dict:
+        """The choices made from the particle count, for metrics.json."""
+        return {"many_particles": self.many_particles, "threshold": self.MANY_PARTICLES,
+                "fitIterations": self.fitIterations, "coarseSkip": self.coarseSkip,
+                "particleRays": self.particleRays}
 
     def __post_init__(self):
         checks = [
@@ -116,27 +144,8 @@ class Config:
             ("sigma", self.sigma > 0, "must be > 0"),
             ("ogain", self.ogain > 0, "must be > 0"),
             ("lskip", self.lskip >= 0, "must be >= 0"),
-            ("coarseSkip", self.coarseSkip >= 0, "must be >= 0"),
-            ("fitIterations", self.fitIterations >= 0, "must be >= 0"),
-            ("fitFrom", self.fitFrom >= 0, "must be >= 0"),
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
-            ("lMin", self.lMin < self.lMax, "must be below lMax"),
-            ("particleRays", self.particleRays >= 0, "must be >= 0 (inf: whole rays)"),
-            ("mapModel", self.mapModel in ("logodds", "counting"), "must be 'logodds' or 'counting'"),
-            ("matchGate", self.matchGate >= 0, "must be >= 0 (0: off)"),
-            ("motionModel", self.motionModel in ("local", "pr"), "must be 'local' or 'pr'"),
-            ("odomSource", self.odomSource in ("auto", "odom", "line"), "must be 'auto', 'odom' or 'line'"),
-            ("odomJump", self.odomJump >= 0, "must be >= 0 metres (0 turns the check off)"),
-            ("tileShift", 2 <= self.tileShift <= 8, "must be in 2..8"),
             ("odometry", self.odometry in ODOMETRY_SOURCES, "must be " + ", ".join(f"'{x}'" for x in ODOMETRY_SOURCES)),
-            ("cvSigmaXY", self.cvSigmaXY > 0, "must be > 0 metres"),
-            ("cvSigmaTheta", self.cvSigmaTheta > 0, "must be > 0 radians"),
-            ("cvSmooth", self.cvSmooth >= 1, "must be at least 1 update"),
-            ("cvSmoothTurn", self.cvSmoothTurn >= 1, "must be at least 1 update"),
-            ("kissThreads", self.kissThreads >= 0, "must be >= 0 (0: all cores)"),
-            ("llsamplestep", self.llsamplestep > 0, "must be > 0"),
-            ("lasamplestep", self.lasamplestep > 0, "must be > 0"),
-            ("fullnessThreshold", 0 < self.fullnessThreshold < 1, "must be in (0, 1)"),
         ]
         if self.laserPose:
             try:
@@ -147,7 +156,7 @@ class Config:
         if self.odomLag is not None:
             checks.append(("odomLag", math.isfinite(self.odomLag) and abs(self.odomLag) <= 5.0,
                            "must be a number of seconds within -5..5"))
-        for name in ("maxRange", "maxUrange", "kissVoxel"):
+        for name in ("maxRange", "maxUrange"):
             v = getattr(self, name)
             checks.append((name, v is None or (math.isfinite(v) and v > 0), "must be a positive number of metres"))
         for name, ok, what in checks:
@@ -164,6 +173,11 @@ class Config:
         known = {f.name: f for f in fields(cls)}
         out = {}
         for k, v in d.items():
+            if k not in known and hasattr(cls, k):
+                fixed = getattr(cls, k)
+                why = (f"chosen from the number of particles (at least {cls.MANY_PARTICLES}: many-particle matching)"
+                       if isinstance(fixed, property) else f"fixed at {fixed!r}")
+                raise ConfigError(f"{source}: '{k}' is not a key: {why} (docs/design.md)")
             if k not in known:
                 near = difflib.get_close_matches(k, known, n=1, cutoff=0.0)
                 hint = f"; did you mean '{near[0]}'?" if near else ""
@@ -213,7 +227,10 @@ class Config:
         return dataclasses.replace(self, **kw)
 
     def to_toml(self) -> str:
-        lines = ["# rbpf effective configuration (GMapping parameter names)"]
+        lines = ["# rbpf effective configuration (GMapping parameter names)",
+                 f"# many-particle matching: {'on' if self.many_particles else 'off'} (particles >= "
+                 f"{self.MANY_PARTICLES}; fitIterations {self.fitIterations}, coarseSkip {self.coarseSkip}, "
+                 f"particleRays {self.particleRays})"]
         for f in fields(self):
             v = getattr(self, f.name)
             if v is None:

@@ -23,7 +23,6 @@ class ConstantVelocity:
     def __init__(self, cfg: Config):
         self.smooth = int(cfg.cvSmooth)
         self.smooth_turn = int(cfg.cvSmoothTurn)
-        self.pr = cfg.motionModel == "pr"
         self.stamps = np.empty(1024)   # every scan's time, in read order (the path nodes' scan indices index it)
         self.count = 0
 
@@ -57,18 +56,7 @@ class ConstantVelocity:
             return dataclasses.replace(scan, odom=np.zeros(3)), None
         step = self.steps(pf)
         odom = compose(pf.last_odom, step[pf.best()])
-        return dataclasses.replace(scan, odom=odom), (pr_increments(step) if self.pr else step)
-
-
-def pr_increments(step):
-    """(N, 3) robot-frame steps (forward, left, turn) as the PR model's (rot1, trans, rot2), driving backwards
-    as a negative translation (:func:`rbpf.motion.decompose`)."""
-    trans = np.hypot(step[:, 0], step[:, 1])
-    rot1 = np.where(trans < 1e-9, 0.0, np.arctan2(step[:, 1], step[:, 0]))
-    back = np.abs(rot1) > 0.5 * np.pi
-    rot1 = np.where(back, wrap(rot1 - np.pi), rot1)
-    trans = np.where(back, -trans, trans)
-    return np.stack([rot1, trans, wrap(step[:, 2] - rot1)], axis=1)
+        return dataclasses.replace(scan, odom=odom), step
 
 
 class OdometryJumps:

@@ -67,7 +67,7 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
         "ranges": {"maxRange": cfg.maxRange, "maxUrange": cfg.maxUrange,
                    "why": "; ".join(job.range_notes) or "set by the configuration"},
         "log": job.log, "scans": len(st["stamps"]), "updates": pf.updates, "resamplings": pf.resamplings,
-        "particles": pf.n, "best_particle": best,
+        "particles": pf.n, "best_particle": best, "matching": cfg.matching(),
         "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},
         "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
         "read": st["stats"].as_dict(), "map": info, "map_quality": quality,

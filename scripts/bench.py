@@ -13,7 +13,7 @@ the rest of the peak RSS is the interpreter, numba, the log's scans and the outp
 runs every particle count once per variant, one after the other, so that variants are compared within one
 run of the machine (its speed drifts by up to 1.6x over an hour):
 
-    python scripts/bench.py LOG --particles 30 --variant tileShift=5 --variant tileShift=4
+    python scripts/bench.py LOG --particles 30 --variant particles=30 --variant particles=100
 """
 
 from __future__ import annotations

@@ -35,16 +35,17 @@ def test_filter_beats_drifting_odometry(sim_drift, run_drift):
     assert est["rot_mean"] < 0.1 * odo["rot_mean"]
 
 
-@pytest.mark.parametrize("options", [["--fitIterations", "10"], ["--particleRays", "0.5"],
-                                     ["--proposalRematch", "true"]])
-def test_filter_options_beat_drifting_odometry(sim_drift, run_drift, tmp_path, options):
-    """The options off the defaults hold the same bounds on the simulated loop (each gives another trajectory:
-    it is in use): ``--fitIterations`` (the climb's last rounds replaced by the fit), ``--particleRays`` (the
-    particles' maps trace only the hits' last half metre: smaller maps), ``--proposalRematch`` (GMapping's
-    proposal, every beam matched anew at each pose of the grid)."""
-    out = tmp_path / "opt"
+def test_many_particle_matching_beats_drifting_odometry(sim_drift, run_drift, tmp_path, monkeypatch):
+    """From MANY_PARTICLES particles on, the filter matches the cheap way by itself (the climb's last rounds
+    replaced by the fit, one beam in four while the score is smoothed, the particles' maps tracing only the
+    hits' last 1.5 m) and says so; on the simulated loop it holds the same bounds (with the threshold lowered
+    to the test's 20 particles: another trajectory, so the choice is in use, and smaller maps)."""
+    from rbpf.config import Config
+
+    monkeypatch.setattr(Config, "MANY_PARTICLES", 20)
+    out = tmp_path / "many"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
-                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7", *options]) == 0
+                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7"]) == 0
     odo = _odometry_error(sim_drift)
     est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
     assert est["coverage"] == 1.0
@@ -52,9 +53,10 @@ def test_filter_options_beat_drifting_odometry(sim_drift, run_drift, tmp_path, o
     assert est["trans_mean"] < 2 * 0.05
     assert est["rot_mean"] < 0.1 * odo["rot_mean"]
     assert not filecmp.cmp(out / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
-    if options[0] == "--particleRays":
-        maps = [json.loads((d / "metrics.json").read_text())["maps_mb_peak"] for d in (out, run_drift)]
-        assert maps[0] < 0.6 * maps[1], maps
+    metrics = [json.loads((d / "metrics.json").read_text()) for d in (out, run_drift)]
+    assert metrics[0]["matching"]["many_particles"] and not metrics[1]["matching"]["many_particles"]
+    assert metrics[0]["maps_mb_peak"] < 0.8 * metrics[1]["maps_mb_peak"], [m["maps_mb_peak"] for m in metrics]
+    assert "# many-particle matching: on" in (out / "config.toml").read_text()
 
 
 def test_outputs(sim_drift, run_drift):

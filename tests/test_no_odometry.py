@@ -75,7 +75,8 @@ class _Scan:
 
 
 def test_each_particle_moves_at_its_own_recent_velocity():
-    cv = ConstantVelocity(Config(odometry="none", cvSmooth=2))
+    cv = ConstantVelocity(Config(odometry="none"))
+    cv.smooth = cv.smooth_turn = 2
     for t in (0.0, 0.2, 0.4, 0.6):                      # scans 0..3 (replayed, as on resuming)
         scan, inc = cv(_Scan(t), None, live=False)
         assert scan.odom[0] == 9.0 and inc is None
@@ -91,15 +92,6 @@ def test_each_particle_moves_at_its_own_recent_velocity():
     cv(_Scan(10.0), None, live=False)
     _, far = cv(_Scan(30.0), pf)
     assert far[0, 0] == pytest.approx(0.2 * ConstantVelocity.MAX_GAP / 0.4)
-    # the PR motion model gets (rot1, trans, rot2), as motion.decompose makes them
-    pr = ConstantVelocity(Config(odometry="none", cvSmooth=2, motionModel="pr"))
-    for t in (0.0, 0.2, 0.4, 0.6):
-        pr(_Scan(t), None, live=False)
-    _, inc_pr = pr(_Scan(0.8), pf)
-    from rbpf import motion
-
-    for got, (dx, dy, dth) in zip(inc_pr, inc):
-        np.testing.assert_allclose(got, motion.decompose(0.0, 0.0, 0.0, dx, dy, dth), atol=1e-12)
     # the first scan is the origin
     first, none = ConstantVelocity(Config(odometry="none"))(_Scan(1.0), _Filter(None, None, None))
     assert first.odom.tolist() == [0.0, 0.0, 0.0] and none is None
