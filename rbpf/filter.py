@@ -40,8 +40,9 @@ from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.paths import PathTree
 from rbpf.resample import neff, normalized, systematic
-from scanmatch.optimize import hill_climb
-from scanmatch.score import PatchSlots, loglik_offsets, loglik_offsets_paired, score_pose, used_beams
+from scanmatch.optimize import Climb, hill_climb
+from scanmatch.score import Beams, Patches, PatchSlots, loglik_offsets_paired, score_pose, used_beams
+from scanmatch.tiles import Grid
 
 NULL_LIKELIHOOD = -0.5
 CLIMB_GROUPS_PER_THREAD = 1   # particles' climbs run in this many interleaved groups per thread (prange hands
@@ -50,10 +51,12 @@ TEMPER_PARTICLES = 30   # weights are tempered by 1 / (ogain * this), whatever t
 
 
 @njit(cache=True, parallel=True)
-def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy, kernel, sigma, lsigma, lstep,
-           astep, iterations, coarse, fit, fit_from, occ, mean, org):
-    """Each particle's hill climb on its own map; the particles in ``occ.shape[0]`` interleaved groups run in
-    parallel, each group with its own patch slot."""
+def _match(maps, moved, beams, kernel, sigma, lsigma, climb, patches):
+    """Each particle's hill climb on its own map (``maps``: a :data:`Grid` whose table is a stack of the
+    particles' tables); the particles in ``patches.occ.shape[0]`` interleaved groups run in parallel, each group
+    with its own patch slot."""
+    pool, st, tables, tox, toy, shift, res = maps
+    occ, mean, org = patches
     n = moved.shape[0]
     mode = np.empty_like(moved)
     score = np.empty(n)
@@ -61,10 +64,9 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
     slots = occ.shape[0]
     for c in prange(slots):
         for k in range(c, n, slots):
-            x, y, t, s, e = hill_climb(pool, st, tables[k], tox, toy, shift, res, moved[k, 0], moved[k, 1],
-                                       moved[k, 2], mount, bx, by, fx, fy, kernel, sigma, lsigma, NULL_LIKELIHOOD,
-                                       lstep, astep, iterations, coarse, occ[c], mean[c], org[c], fit,
-                                       fit_from)
+            x, y, t, s, e = hill_climb(Grid(pool, st, tables[k], tox, toy, shift, res), moved[k, 0], moved[k, 1],
+                                       moved[k, 2], beams, kernel, sigma, lsigma, NULL_LIKELIHOOD, climb,
+                                       Patches(occ[c], mean[c], org[c]))
             mode[k, 0] = x
             mode[k, 1] = y
             mode[k, 2] = motion.wrap(t)
@@ -74,42 +76,38 @@ def _match(pool, st, tables, tox, toy, shift, res, moved, mount, bx, by, fx, fy,
 
 
 @njit(cache=True, parallel=True)
-def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, min_score, gate, offsets, gauss, inc,
-             srr, srt, str_, stt, mm, fxy, fth, mount, bx, by, fx, fy, kernel, sigma, lsigma, rematch):
+def _propose(maps, prev, moved, mode, score, offsets, gauss, inc, noise, beams, tuning):
     """The improved proposal for every particle; ``inc`` (N, 3) is each particle's odometry increment in the
-    form of motion model ``mm`` (:mod:`rbpf.motion`). With ``rematch``, each beam's nearest mean hit point is
-    found anew at every pose of the grid (GMapping); without, the pairs found at the mode are kept
-    (:func:`scanmatch.score.loglik_offsets_paired`: one search per beam instead of one per beam and pose)."""
+    form of the motion model of ``noise`` (:func:`rbpf.motion.noise`). Each beam keeps the nearest mean hit
+    point found at the mode (:func:`scanmatch.score.loglik_offsets_paired`: one search per beam instead of one
+    per beam and pose). ``tuning``: (minimumScore, matchGate, kernelSize, sigma, lsigma)."""
+    pool, st, tables, tox, toy, shift, res = maps
+    min_score, gate, kernel, sigma, lsigma = tuning
     n = prev.shape[0]
     nk = offsets.shape[0]
     new = np.empty_like(prev)
     dlogw = np.empty(n)
     ok = np.zeros(n, dtype=np.bool_)
     for k in prange(n):
-        table = tables[k]
-        i0, i1, i2 = inc[k, 0], inc[k, 1], inc[k, 2]
+        grid = Grid(pool, st, tables[k], tox, toy, shift, res)
+        ik = (inc[k, 0], inc[k, 1], inc[k, 2])
         good = score[k] > min_score
         if good and gate > 0.0:
             # optional: a mode the motion model rules out (beyond ``gate`` sigmas of the odometry prediction)
             # counts as a failed match
-            lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2],
-                                     i0, i1, i2, srr, srt, str_, stt, mm, fxy, fth)
+            lpm = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], mode[k, 0], mode[k, 1], mode[k, 2], ik,
+                                     noise)
             good = lpm > -0.5 * gate * gate
         if good:
             a = np.empty(nk)
             # the scan's log-likelihood at every pose of the grid (one pass over the beams)
-            if rematch:
-                loglik_offsets(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2], offsets,
-                               mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
-            else:
-                loglik_offsets_paired(pool, st, table, tox, toy, shift, res, mode[k, 0], mode[k, 1], mode[k, 2],
-                                      offsets, mount, bx, by, fx, fy, kernel, lsigma, NULL_LIKELIHOOD, a)
+            loglik_offsets_paired(grid, mode[k, 0], mode[k, 1], mode[k, 2], offsets, beams, kernel, lsigma,
+                                  NULL_LIKELIHOOD, a)
             for j in range(nk):
                 qx = mode[k, 0] + offsets[j, 0]
                 qy = mode[k, 1] + offsets[j, 1]
                 qt = mode[k, 2] + offsets[j, 2]
-                lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, i0, i1, i2,
-                                        srr, srt, str_, stt, mm, fxy, fth)
+                lp = motion.log_density(prev[k, 0], prev[k, 1], prev[k, 2], qx, qy, qt, ik, noise)
                 a[j] += lp
             amax = a.max()
             w = np.exp(a - amax)
@@ -144,8 +142,8 @@ def _propose(pool, st, tables, tox, toy, shift, res, prev, moved, mode, score, m
             new[k, 0] = moved[k, 0]
             new[k, 1] = moved[k, 1]
             new[k, 2] = moved[k, 2]
-            dlogw[k] = score_pose(pool, st, table, tox, toy, shift, res, moved[k, 0], moved[k, 1], moved[k, 2],
-                                  mount, bx, by, fx, fy, kernel, sigma, lsigma, NULL_LIKELIHOOD)[1]
+            dlogw[k] = score_pose(grid, moved[k, 0], moved[k, 1], moved[k, 2], beams, kernel, sigma, lsigma,
+                                  NULL_LIKELIHOOD)[1]
     return new, dlogw, ok
 
 
@@ -230,19 +228,19 @@ class ParticleFilter:
             moved = motion.sample_each(self.poses, inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors)
             t1 = time.perf_counter()
             tm["motion"] += t1 - t0
-            bx, by, fx, fy = used_beams(scan.ranges, scan.angles, self.model.max_range, self.model.max_urange,
-                                        cfg.lskip, cfg.delta)
-            g = self.grids
-            mode, score, _ = _match(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, moved,
-                                    mount, bx, by, fx, fy, cfg.kernelSize, cfg.sigma, cfg.lsigma, cfg.lstep, cfg.astep,
-                                    cfg.iterations, cfg.coarseSkip + 1, cfg.fitIterations, cfg.fitFrom,
-                                    *self._patches.get(bx.shape[0]))
+            beams = Beams(mount, *used_beams(scan.ranges, scan.angles, self.model.max_range,
+                                             self.model.max_urange, cfg.lskip, cfg.delta))
+            maps = self.grids.view()
+            climb = Climb(float(cfg.lstep), float(cfg.astep), int(cfg.iterations), int(cfg.coarseSkip + 1),
+                          int(cfg.fitIterations), int(cfg.fitFrom))
+            mode, score, _ = _match(maps, moved, beams, cfg.kernelSize, cfg.sigma, cfg.lsigma, climb,
+                                    self._patches.get(beams.bx.shape[0]))
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
-            new, dlogw, ok = _propose(g.pool, g.state, g.tables, g.tox, g.toy, g.tile_shift, g.resolution, self.poses,
-                                      moved, mode, score, cfg.minimumScore, cfg.matchGate, self.offsets, gauss, inc,
-                                      cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors, mount, bx, by, fx, fy,
-                                      cfg.kernelSize, cfg.sigma, cfg.lsigma, cfg.proposalRematch)
+            tuning = (float(cfg.minimumScore), float(cfg.matchGate), int(cfg.kernelSize), float(cfg.sigma),
+                      float(cfg.lsigma))
+            new, dlogw, ok = _propose(maps, self.poses, moved, mode, score, self.offsets, gauss, inc,
+                                      motion.noise(cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors), beams, tuning)
             t3 = time.perf_counter()
             tm["proposal"] += t3 - t2
             self.poses = new

@@ -63,7 +63,8 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
 
     from rbpf.filter import CLIMB_GROUPS_PER_THREAD
     from rbpf.refine import refine_batch
-    from scanmatch.score import PatchSlots, used_beams
+    from scanmatch.optimize import Climb
+    from scanmatch.score import Beams, PatchSlots, used_beams
 
     if grids.occ_thr != cfg.fullnessThreshold:
         raise ValueError(f"the map's cells are occupied above {grids.occ_thr}, the matcher's above "
@@ -91,10 +92,10 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
             for c in range(4):
                 B[c, q, :m] = arrs[c]
             mounts[q] = mount
-        new = refine_batch(grids.pool, grids.state, grids.tables[0], grids.tox, grids.toy, grids.tile_shift,
-                           grids.resolution, np.ascontiguousarray(out[idx]), mounts, B[0], B[1], B[2], B[3], counts,
-                           cfg.kernelSize, cfg.sigma, cfg.lsigma, lstep, astep, iterations, cfg.minimumScore,
-                           REFINE_COARSE, *patches.get(max(n, 1)))
+        climb = Climb(float(lstep), float(astep), int(iterations), REFINE_COARSE, 0, 0)
+        new = refine_batch(grids.view(0), np.ascontiguousarray(out[idx]), Beams(mounts, B[0], B[1], B[2], B[3]),
+                           counts, cfg.kernelSize, cfg.sigma, cfg.lsigma, climb, cfg.minimumScore,
+                           patches.get(max(n, 1)))
         out[idx] = new
 
     for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):

@@ -89,12 +89,12 @@ def _adopt(tables, ref, free_stack, free_top, of):
 
 
 @njit(cache=True, parallel=True)
-def _foreign_tiles(ref, tables, which, tox, toy, tshift, starts_x, starts_y, ends_x, ends_y, inv_tile, out_x, out_y,
-                   counts):
-    """The tiles along the rays of each map ``which[q]`` (from starts_x/starts_y[q, b] to ends_x/ends_y[q, b],
-    NaN = no ray) that are not its own yet (never observed, or shared), in ray order, a tile met again at once
-    listed once: table indices into out_x/out_y[q, :counts[q]]; counts[q] = -1 when the row is too short. The
-    maps in parallel: nothing is written but the lists."""
+def _foreign_tiles(ref, tables, which, tox, toy, rays, inv_tile, out_x, out_y, counts):
+    """The tiles along the rays of each map ``which[q]`` (``rays`` = (starts_x, starts_y, ends_x, ends_y): from
+    starts_x/starts_y[q, b] to ends_x/ends_y[q, b], NaN = no ray) that are not its own yet (never observed, or
+    shared), in ray order, a tile met again at once listed once: table indices into out_x/out_y[q, :counts[q]];
+    counts[q] = -1 when the row is too short. The maps in parallel: nothing is written but the lists."""
+    starts_x, starts_y, ends_x, ends_y = rays
     ntx = tables.shape[2]
     nty = tables.shape[1]
     cap = out_x.shape[1]
@@ -252,6 +252,15 @@ class GridSet:
         """The cells' occupancy states for the scan matcher, ``(M, T, T)`` uint8: a view of the pool's STATE bytes."""
         return state_of(self.pool)
 
+    def view(self, k: int | None = None):
+        """The maps as the scan matcher's kernels read them (:data:`scanmatch.tiles.Grid`): map ``k``, or all of
+        them (the table a stack of the maps' tables)."""
+        from scanmatch.tiles import Grid
+
+        table = self.tables if k is None else self.tables[k]
+        return Grid(self.pool, self.state, table, int(self.tox), int(self.toy), int(self.tile_shift),
+                    float(self.resolution))
+
     @property
     def capacity(self) -> int:
         return self.pool.shape[0]
@@ -369,8 +378,8 @@ class GridSet:
             if self._lists[0].shape[0] < n:
                 self._lists = tuple(np.empty((n, self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
             counts = np.empty(n, dtype=np.int64)
-            _foreign_tiles(self.ref, self.tables, which, self.tox, self.toy, self.tile_shift, starts_x, starts_y, ends_x,
-                           ends_y, inv_tile, self._lists[0], self._lists[1], counts)
+            _foreign_tiles(self.ref, self.tables, which, self.tox, self.toy, (starts_x, starts_y, ends_x, ends_y),
+                           inv_tile, self._lists[0], self._lists[1], counts)
             if (counts < 0).any():
                 self._lists = tuple(np.empty((n, 2 * self._lists[0].shape[1]), dtype=np.int32) for _ in range(2))
                 continue

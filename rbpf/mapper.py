@@ -149,8 +149,13 @@ def _mark_end_cells(pool, tables, k, q, ex, ey, hit, inv, shift, tox, toy, on):
 
 
 @njit(cache=True, parallel=True)
-def _integrate(pool, lo, occ_thr, tables, which, tox, toy, shift, res, sx, sy, ex, ey, hit, noret, l_occ,
-               l_free, l_0, l_min, l_max, nbuf, stop_lo):
+def _integrate(maps, lo, occ_thr, which, rays, hit, noret, update, nbuf):
+    """The rays ``rays`` = (sx, sy, ex, ey) (start and end points, a row a map of ``which``) into the maps
+    (:data:`scanmatch.tiles.Grid` with the stack of tables) and their log-odds ``lo``; ``update`` = (l_occ,
+    l_free, l_0, l_min, l_max, stop_lo), the inverse sensor model; ``nbuf`` room for the longest ray's cells."""
+    pool, _, tables, tox, toy, shift, res = maps
+    sx, sy, ex, ey = rays
+    l_occ, l_free, l_0, l_min, l_max, stop_lo = update
     m = (1 << shift) - 1
     inv = 1.0 / res
     d_occ = l_occ - l_0
@@ -259,9 +264,9 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     nbuf = max_cells(model.max_urange / grids.resolution + 2)
     # the no-return rays the rule stops (none with no_hit_stop off); not a real return beyond maxUrange
     noret = np.isfinite(ranges) & (ranges >= model.max_range) & bool(model.no_hit_stop)
-    _integrate(grids.pool, grids.lo, grids.occ_thr, grids.tables, which, grids.tox, grids.toy,
-               grids.tile_shift, grids.resolution, sx, sy, ex, ey, hit, noret, float(model.l_occ),
-               float(model.l_free), float(model.l_0), float(model.l_min), float(model.l_max), nbuf, STOP_LO)
+    update = (float(model.l_occ), float(model.l_free), float(model.l_0), float(model.l_min), float(model.l_max),
+              float(STOP_LO))
+    _integrate(grids.view(), grids.lo, grids.occ_thr, which, (sx, sy, ex, ey), hit, noret, update, nbuf)
 
 
 def probability(lo: np.ndarray) -> np.ndarray:

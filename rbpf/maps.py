@@ -72,13 +72,16 @@ def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
     w, h = i1 - i0, j1 - j0
     f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
     out = np.empty((-(-h // f), -(-w // f)), dtype=np.uint8)
-    _thumbnail(grids.pool, grids.lo, grids.tables[k], grids.tox, grids.toy, grids.tile_shift, i0, j0, w, h, f,
-               model == "counting" or not grids.log_odds, out)
+    _thumbnail(grids.view(k), grids.lo, (i0, j0, w, h, f), model == "counting" or not grids.log_odds, out)
     return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
 
 
 @njit(cache=True)
-def _thumbnail(pool, lo, table, tox, toy, tshift, i0, j0, w, h, f, counting, out):
+def _thumbnail(grid, lo, window, counting, out):
+    """The picture of :func:`thumbnail` of the map ``grid`` (its log-odds ``lo``) over the cells ``window`` =
+    (i0, j0, w, h, f): w x h cells from (i0, j0), f x f cells a pixel."""
+    pool, _, table, tox, toy, tshift, _ = grid
+    i0, j0, w, h, f = window
     m = (1 << tshift) - 1
     best = np.full(out.shape, -np.inf)
     for r in range(h):

@@ -95,9 +95,12 @@ def local_sigmas(dx, dy, dth, srr, srt, str_, stt, fxy=SIGMA_FLOOR, fth=SIGMA_FL
 
 
 @njit(cache=True, inline="always")
-def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR,
-                fth=SIGMA_FLOOR):
-    """log p(q | p, odometry increment), up to a constant that depends only on the increment."""
+def log_density(px, py, pt, qx, qy, qt, inc, noise):
+    """log p(q | p, odometry increment), up to a constant that depends only on the increment. ``inc``: the
+    increment (i0, i1, i2) in the form of the model; ``noise``: (srr, srt, str, stt, model, fxy, fth), the
+    noise parameters, the model (LOCAL or PR) and the floors (:func:`noise`)."""
+    i0, i1, i2 = inc
+    srr, srt, str_, stt, model, fxy, fth = noise
     if model == LOCAL:
         sx, sy, sth = local_sigmas(i0, i1, i2, srr, srt, str_, stt, fxy, fth)
         hx, hy, ht = local_delta(px, py, pt, qx, qy, qt)
@@ -117,6 +120,11 @@ def log_density(px, py, pt, qx, qy, qt, i0, i1, i2, srr, srt, str_, stt, model, 
     et = (ht - trans) / st
     e2 = wrap(h2 - rot2) / s2
     return -0.5 * (e1 * e1 + et * et + e2 * e2)
+
+
+def noise(srr, srt, str_, stt, model, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
+    """The motion noise as :func:`log_density` takes it: one tuple, typed the same whatever the caller passed."""
+    return (float(srr), float(srt), float(str_), float(stt), int(model), float(fxy), float(fth))
 
 
 @njit(cache=True, parallel=True)

@@ -2,40 +2,45 @@
 optionally, once the score is sharp, a fit that moves straight to the mode (:func:`fit_mode`)."""
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from scanmatch.score import (end_cell, laser_frame, nearest, nearest_patched, read_patches, score_pose,
+from scanmatch.score import (Beams, end_cell, laser_frame, nearest, nearest_patched, read_patches, score_pose,
                              scores_patched)
+
+# The hill climb's schedule: first steps (m, rad), step halvings, one beam in ``coarse`` while the score is
+# smoothed, and the fit (at most ``fit`` passes, 0: none) after ``fit_from`` halvings (:func:`hill_climb`).
+Climb = namedtuple("Climb", ["lstep", "astep", "iterations", "coarse", "fit", "fit_from"])
 
 FIT_TOL_XY = 1e-4    # the fit stops when its step moves the robot less than this (m) ...
 FIT_TOL_TH = 1e-4    # ... and turns it less than this (rad)
 
 
 @njit(cache=True)
-def fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, occ, mean, org,
-             patched):
+def fit_pass(grid, x, y, th, beams, kernel, sigma, patches, patched):
     """One pass over the beams at robot pose (x, y, th): the score (:func:`scanmatch.score.score_pose`'s, to the
-    bit; with ``patched``, cells from the patches ``occ``, ``mean``, ``org`` where they hold them, from the map
+    bit; with ``patched``, cells from the patches (``patches``) where they hold them, from the map
     elsewhere) and the rigid motion that best moves the end points onto their nearest mean hit points with the
     score's weights, exp(-d^2 / (2 sigma^2)) (weighted least squares, solved exactly in 2-D).
 
     Returns (score, matched beams, x', y', th'): the robot moved by that motion."""
+    mount, bx, by, fx, fy = beams
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
-    inv = 1.0 / res
-    m = (1 << shift) - 1
+    inv = 1.0 / grid.res
+    m = (1 << grid.shift) - 1
     ks = 0.5 / (sigma * sigma)
     sc = 0.0
     nf = 0
     sw = spx = spy = sqx = sqy = sxx = sxy = syx = syy = 0.0
     for b in range(bx.shape[0]):
-        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        w = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        ex, ey = w[0], w[1]
         if patched:
-            best, mx, my = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie,
-                                           je, di, dj, kernel)
+            best, mx, my = nearest_patched(grid, m, patches, b, w, kernel)
         else:
-            best, mx, my = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+            best, mx, my = nearest(grid, m, w, kernel)
         if best < math.inf:
             w = math.exp(-best * ks)
             sc += w
@@ -76,27 +81,24 @@ def fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx,
 
 
 @njit(cache=True)
-def fit_mode(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, iterations,
-             occ, mean, org):
+def fit_mode(grid, x, y, th, beams, kernel, sigma, iterations, patches):
     """The mode of the sharp score near (x, y, th) by iterated reweighted fitting: each pass pairs every end
     point with its nearest mean hit point, weights it by its score term and moves the robot by the weighted
     least-squares motion (a minorize-maximize step: with the pairs held, the score cannot drop), while the
     score rises, at most ``iterations`` passes, until the step is below FIT_TOL_XY / FIT_TOL_TH.
 
-    ``occ``, ``mean``, ``org``: a patch slot with room for every beam, read here at (x, y, th) (patches of one
+    ``patches``: a patch slot with room for every beam, read here at (x, y, th) (patches of one
     cell's reach: the fit starts within a cell of the mode); a slot with room for fewer reads the map.
     Returns (x, y, th, score at sigma, passes)."""
-    patched = occ.shape[0] >= bx.shape[0]
+    patched = patches.occ.shape[0] >= beams.bx.shape[0]
     if patched:
-        read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org)
-    cur, nf, nx, ny, nt = fit_pass(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel,
-                                   sigma, occ, mean, org, patched)
+        read_patches(grid, x, y, th, beams, patches)
+    cur, nf, nx, ny, nt = fit_pass(grid, x, y, th, beams, kernel, sigma, patches, patched)
     passes = 1
     for _ in range(iterations):
         if abs(nt - th) < FIT_TOL_TH and math.hypot(nx - x, ny - y) < FIT_TOL_XY:
             break
-        s2, _, mx, my, mt = fit_pass(pool, st, table, tox, toy, shift, res, nx, ny, nt, mount, bx, by, fx, fy,
-                                     kernel, sigma, occ, mean, org, patched)
+        s2, _, mx, my, mt = fit_pass(grid, nx, ny, nt, beams, kernel, sigma, patches, patched)
         passes += 1
         if not s2 > cur:
             break
@@ -108,8 +110,7 @@ ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 
 @njit(cache=True)
-def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma,
-               lsigma, null_lik, lstep, astep, iterations, coarse, occ, mean, org, fit=0, fit_from=2):
+def hill_climb(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik, climb, patches):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
     raises the score, else halve the steps, ``iterations`` times.
 
@@ -117,34 +118,35 @@ def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
     rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. While it is
     smoothed, one beam in ``coarse`` is enough to find the way (the wide score varies slowly from beam to
     beam); the rounds at the sharp peak use every beam. From the first of those rounds on, each beam's cells
-    are read once into its patch (``occ``, ``mean``, ``org``: one slot of
+    are read once into its patch (``patches``: one slot of
     :func:`scanmatch.score.patch_workspace`, with room for every beam; a slot with room for fewer reads the
     map each time) and scored from there, with the same result.
 
-    With ``fit`` > 0, the rounds after the first ``fit_from`` halvings are replaced by :func:`fit_mode` (at most
+    ``climb`` (:data:`Climb`) gives the steps, halvings and beams. With ``fit`` > 0, the rounds after the first
+    ``fit_from`` halvings are replaced by :func:`fit_mode` (at most
     ``fit`` passes; at sigma, however far the score's smoothing has got). Returns (x, y, th, score at sigma,
     evaluations), a fit's pass counting as one.
     """
+    lstep, astep, iterations, coarse, fit, fit_from = climb
+    mount, bx, by, fx, fy = beams
     ld = lstep
     ad = astep
     s_eff = max(sigma, ANNEAL * ld)
     if fit > 0 and fit_from <= 0:
-        return fit_mode(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, fit,
-                        occ, mean, org)
+        return fit_mode(grid, x, y, th, beams, kernel, sigma, fit, patches)
     # the beams in use: one in ``coarse`` while the score is smoothed, every beam from the sharp rounds on
     if coarse > 1 and s_eff > sigma:
-        ubx, uby, ufx, ufy = bx[::coarse].copy(), by[::coarse].copy(), fx[::coarse].copy(), fy[::coarse].copy()
+        used = Beams(mount, bx[::coarse].copy(), by[::coarse].copy(), fx[::coarse].copy(), fy[::coarse].copy())
     else:
-        ubx, uby, ufx, ufy = bx, by, fx, fy
-    cur = score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, ubx, uby, ufx, ufy, kernel, s_eff,
-                     lsigma, null_lik)[0]
+        used = beams
+    cur = score_pose(grid, x, y, th, used, kernel, s_eff, lsigma, null_lik)[0]
     evals = 1
     refinement = 0
     cx, cy, ct = x, y, th
-    can_patch = occ.shape[0] >= bx.shape[0]
+    can_patch = patches.occ.shape[0] >= bx.shape[0]
     patched = False
     if can_patch and s_eff <= sigma:
-        read_patches(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ, mean, org)
+        read_patches(grid, cx, cy, ct, beams, patches)
         patched = True
     back = -1   # after a move, its reverse leads back to the pose just left, which scored lower: skipped
     cand = np.empty((6, 3))
@@ -175,12 +177,10 @@ def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
             moves[nc] = move
             nc += 1
         if patched:
-            scores_patched(pool, st, table, tox, toy, shift, res, cand, nc, mount, bx, by, fx, fy, kernel, s_eff, occ,
-                           mean, org, work, got)
+            scores_patched(grid, cand, nc, beams, kernel, s_eff, patches, work, got)
         else:
             for q in range(nc):
-                got[q] = score_pose(pool, st, table, tox, toy, shift, res, cand[q, 0], cand[q, 1], cand[q, 2], mount,
-                                    ubx, uby, ufx, ufy, kernel, s_eff, lsigma, null_lik)[0]
+                got[q] = score_pose(grid, cand[q, 0], cand[q, 1], cand[q, 2], used, kernel, s_eff, lsigma, null_lik)[0]
         evals += nc
         improved = False
         nx, ny, nt = cx, cy, ct
@@ -203,30 +203,25 @@ def hill_climb(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
         ad *= 0.5
         s_new = max(sigma, ANNEAL * ld)
         if fit > 0 and refinement >= fit_from:
-            rx, ry, rt, rs, passes = fit_mode(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy,
-                                              kernel, sigma, fit, occ, mean, org)
+            rx, ry, rt, rs, passes = fit_mode(grid, cx, cy, ct, beams, kernel, sigma, fit, patches)
             return rx, ry, rt, rs, evals + passes
         if s_new != s_eff:
             s_eff = s_new
             if s_eff <= sigma:
-                ubx, uby, ufx, ufy = bx, by, fx, fy
+                used = beams
                 if can_patch:
-                    read_patches(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, occ, mean,
-                                 org)
+                    read_patches(grid, cx, cy, ct, beams, patches)
                     patched = True
             if patched:
                 cand[0, 0] = cx
                 cand[0, 1] = cy
                 cand[0, 2] = ct
-                scores_patched(pool, st, table, tox, toy, shift, res, cand, 1, mount, bx, by, fx, fy, kernel, s_eff,
-                               occ, mean, org, work, got)
+                scores_patched(grid, cand, 1, beams, kernel, s_eff, patches, work, got)
                 cur = got[0]
             else:
-                cur = score_pose(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, ubx, uby, ufx, ufy, kernel,
-                                 s_eff, lsigma, null_lik)[0]
+                cur = score_pose(grid, cx, cy, ct, used, kernel, s_eff, lsigma, null_lik)[0]
             evals += 1
     if s_eff != sigma:
-        cur = score_pose(pool, st, table, tox, toy, shift, res, cx, cy, ct, mount, bx, by, fx, fy, kernel, sigma,
-                         lsigma, null_lik)[0]
+        cur = score_pose(grid, cx, cy, ct, beams, kernel, sigma, lsigma, null_lik)[0]
         evals += 1
     return cx, cy, ct, cur, evals

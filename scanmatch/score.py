@@ -22,11 +22,19 @@ the same field densely for a window, and the tests check the two agree.
 """
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
 from scanmatch.tiles import MX, MY, mean_xy, tile_of
+
+# A scan as the matcher reads it: the laser's pose on the robot (a row per scan where a kernel takes a batch),
+# the used beams' end points (bx, by) and their free-check points (fx, fy), in the laser frame
+# (:func:`used_beams`).
+Beams = namedtuple("Beams", ["mount", "bx", "by", "fx", "fy"])
+# One slot of a patch workspace (:func:`patch_workspace`): each beam's cells' states, mean hit offsets, origin.
+Patches = namedtuple("Patches", ["occ", "mean", "org"])
 
 
 @njit(cache=True, inline="always")
@@ -54,10 +62,11 @@ def end_cell(lx, ly, cl, sl, bx, by, fx, fy, inv):
 
 
 @njit(cache=True, inline="always")
-def _window_in_tile(cells, st, t, a0, c0, ie, je, di, dj, kernel, res, ex, ey, cx):
+def _window_in_tile(cells, st, t, a0, c0, w, kernel, res, cx):
     """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile: states
     ``st[t, row, column]``, mean hit offsets ``cells[t, row, column, cx]`` and ``cx + 1`` (the pool and MX, or a
-    beam's patch, :func:`read_patches`, and 0)."""
+    beam's patch, :func:`read_patches`, and 0); ``w`` the end point as :func:`end_cell` gives it."""
+    ex, ey, ie, je, di, dj = w
     best = math.inf
     bmx = bmy = 0.0
     for xx in range(2 * kernel + 1):
@@ -83,13 +92,11 @@ def _in_one_tile(ie, je, di, dj, kernel, shift):
 
 
 @njit(cache=True)
-def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, fx, fy, kernel, sigma, lsigma,
-               null_lik):
-    """(score, log-likelihood, beams matched) of the scan at robot pose (x, y, th).
-
-    bx, by: used beams' end points in the laser frame; fx, fy: the points one cell diagonal back along each
-    beam (laser frame); mount: the laser pose in the robot frame.
-    """
+def score_pose(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik):
+    """(score, log-likelihood, beams matched) of the scan ``beams`` (:data:`Beams`) at robot pose (x, y, th)
+    on the map ``grid`` (:data:`scanmatch.tiles.Grid`)."""
+    pool, st, table, tox, toy, shift, res = grid
+    mount, bx, by, fx, fy = beams
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
@@ -100,17 +107,17 @@ def score_pose(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, f
     ks = 0.5 / (sigma * sigma)
     kl = 1.0 / lsigma
     for b in range(bx.shape[0]):
-        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        w = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        ex, ey, ie, je, di, dj = w
         if _in_one_tile(ie, je, di, dj, kernel, shift):
             # most windows: one tile, looked up once (nearest() makes the same test, but calling it here for
             # every beam, inlined or not, made score_pose 1.3-1.4x slower)
             t = tile_of(table, tox, toy, shift, ie, je)
             best = math.inf
             if t >= 0:
-                best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel,
-                                       res, ex, ey, MX)[0]
+                best = _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, w, kernel, res, MX)[0]
         else:
-            best = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)[0]
+            best = nearest(grid, m, w, kernel)[0]
         if best < math.inf:
             sc += math.exp(-best * ks)
             ll += -best * kl
@@ -138,118 +145,12 @@ def used_beams(ranges, angles, max_range, max_urange, lskip, res):
             np.ascontiguousarray(back * ca), np.ascontiguousarray(back * sa))
 
 
-PATCH = 12   # cells a side of the neighbourhood :func:`loglik_offsets` reads once per beam
-
-
 @njit(cache=True)
-def loglik_offsets(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel, lsigma,
-                   null_lik, out):
-    """``out[j]`` = the log-likelihood of :func:`score_pose` at pose (x, y, th) + offsets[j], for all j at once.
-
-    The poses are close together (the improved proposal's grid around the mode), so each beam's end points
-    for all of them fall in a few cells: the cells around them are read from the map once per beam (their
-    occupancy and mean hit point, into a small patch) and every pose's nearest-cell search runs on the patch.
-    The arithmetic is score_pose's, in the same order, so the results are the same to the bit; a beam whose
-    end points spread too far for the patch is evaluated pose by pose."""
-    nj = offsets.shape[0]
-    nb = bx.shape[0]
-    inv = 1.0 / res
-    m = (1 << shift) - 1
-    nohit = null_lik / lsigma
-    kl = 1.0 / lsigma
-    lxs = np.empty(nj)
-    lys = np.empty(nj)
-    cls = np.empty(nj)
-    sls = np.empty(nj)
-    for j in range(nj):
-        lxs[j], lys[j], cls[j], sls[j] = laser_frame(x + offsets[j, 0], y + offsets[j, 1], th + offsets[j, 2], mount)
-        out[j] = 0.0
-    exs = np.empty(nj)
-    eys = np.empty(nj)
-    ies = np.empty(nj, dtype=np.int64)
-    jes = np.empty(nj, dtype=np.int64)
-    dis = np.empty(nj, dtype=np.int64)
-    djs = np.empty(nj, dtype=np.int64)
-    occ = np.zeros((PATCH, PATCH), dtype=np.uint8)   # the cells' states (st)
-    pmx = np.zeros((PATCH, PATCH))
-    pmy = np.zeros((PATCH, PATCH))
-    for b in range(nb):
-        imin = jmin = 1 << 62
-        imax = jmax = -(1 << 62)
-        for j in range(nj):
-            cl = cls[j]
-            sl = sls[j]
-            ex = lxs[j] + cl * bx[b] - sl * by[b]
-            ey = lys[j] + sl * bx[b] + cl * by[b]
-            px = lxs[j] + cl * fx[b] - sl * fy[b]
-            py = lys[j] + sl * fx[b] + cl * fy[b]
-            ie = int(math.floor(ex * inv))
-            je = int(math.floor(ey * inv))
-            exs[j] = ex
-            eys[j] = ey
-            ies[j] = ie
-            jes[j] = je
-            dis[j] = int(math.floor(px * inv)) - ie
-            djs[j] = int(math.floor(py * inv)) - je
-            imin = min(imin, ie + min(dis[j], 0))
-            imax = max(imax, ie + max(dis[j], 0))
-            jmin = min(jmin, je + min(djs[j], 0))
-            jmax = max(jmax, je + max(djs[j], 0))
-        # the patch: every window cell and every back cell of every pose
-        i0 = imin - kernel
-        j0 = jmin - kernel
-        if imax + kernel - i0 + 1 <= PATCH and jmax + kernel - j0 + 1 <= PATCH:
-            wi = imax + kernel - i0 + 1
-            wj = jmax + kernel - j0 + 1
-            for a in range(wi):
-                for bb in range(wj):
-                    i = i0 + a
-                    jj = j0 + bb
-                    occ[a, bb] = 0
-                    t = tile_of(table, tox, toy, shift, i, jj)
-                    if t < 0:
-                        continue
-                    occ[a, bb] = st[t, jj & m, i & m]
-                    if occ[a, bb] == 2:
-                        pmx[a, bb], pmy[a, bb] = mean_xy(i, jj, pool[t, jj & m, i & m, MX], pool[t, jj & m, i & m, MY],
-                                                         res)
-            for j in range(nj):
-                ex = exs[j]
-                ey = eys[j]
-                best = math.inf
-                for xx in range(-kernel, kernel + 1):
-                    for yy in range(-kernel, kernel + 1):
-                        a = ies[j] + xx - i0
-                        bb = jes[j] + yy - j0
-                        if occ[a, bb] != 2:
-                            continue
-                        if occ[a + dis[j], bb + djs[j]] != 0:
-                            continue
-                        d2 = (ex - pmx[a, bb]) * (ex - pmx[a, bb]) + (ey - pmy[a, bb]) * (ey - pmy[a, bb])
-                        if d2 < best:
-                            best = d2
-                if best < math.inf:
-                    out[j] += -best * kl
-                else:
-                    out[j] += nohit
-        else:
-            for j in range(nj):
-                best = nearest(pool, st, table, tox, toy, shift, res, m, exs[j], eys[j], ies[j], jes[j], dis[j],
-                                djs[j], kernel)[0]
-                if best < math.inf:
-                    out[j] += -best * kl
-                else:
-                    out[j] += nohit
-
-
-@njit(cache=True)
-def loglik_offsets_paired(pool, st, table, tox, toy, shift, res, x, y, th, offsets, mount, bx, by, fx, fy, kernel,
-                          lsigma, null_lik, out):
+def loglik_offsets_paired(grid, x, y, th, offsets, beams, kernel, lsigma, null_lik, out):
     """``out[j]`` = the log-likelihood of the scan at pose (x, y, th) + offsets[j], every beam kept paired with
     the mean hit point it is nearest to at (x, y, th) itself (and a beam that finds none there finding none).
 
-    One nearest-cell search per beam, at (x, y, th) only, instead of one per beam and pose
-    (:func:`loglik_offsets`): with the pairs held, the sum of squared distances at any pose near (x, y, th) is
+    One nearest-cell search per beam, at (x, y, th) only, instead of one per beam and pose: with the pairs held, the sum of squared distances at any pose near (x, y, th) is
     a closed form in a few sums over the beams. For the robot moved by (dx, dy) and turned by a, an end point
     e (q = e - robot) goes to e + d + (R(a) - I) q, so its residual r = e - m (m its mean hit point) becomes
     r + d + (cos a - 1) q + sin a q_perp, with q_perp = (-q_y, q_x), and
@@ -258,16 +159,18 @@ def loglik_offsets_paired(pool, st, table, tox, toy, shift, res, x, y, th, offse
 
     Within the proposal's grid (a centimetre, a few milliradians) few pairs would change; where one would,
     this is the likelihood of the pairs the mode was found with, which is smooth in the pose."""
+    mount, bx, by, fx, fy = beams
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
-    inv = 1.0 / res
-    m = (1 << shift) - 1
+    inv = 1.0 / grid.res
+    m = (1 << grid.shift) - 1
     kl = 1.0 / lsigma
     nf = 0
     nn = 0
     srx = sry = srr = sqq = srq = srp = sqx = sqy = 0.0
     for b in range(bx.shape[0]):
-        ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
-        best, mx, my = nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
+        w = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+        ex, ey = w[0], w[1]
+        best, mx, my = nearest(grid, m, w, kernel)
         if best < math.inf:
             nf += 1
             rx = ex - mx
@@ -300,16 +203,18 @@ def loglik_offsets_paired(pool, st, table, tox, toy, shift, res, x, y, th, offse
 
 
 @njit(cache=True)
-def nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel):
+def nearest(grid, m, w, kernel):
     """(d^2, mx, my): the squared distance from end point (ex, ey) in cell (ie, je) to the nearest mean hit
     point (mx, my) of an occupied cell in its window whose cell (di, dj) further on (toward the laser) is not
-    at or above occ_thr; (inf, 0, 0) when none."""
+    at or above occ_thr; (inf, 0, 0) when none. ``w`` = (ex, ey, ie, je, di, dj) (:func:`end_cell`), ``m`` the
+    tile side minus one."""
+    pool, st, table, tox, toy, shift, res = grid
+    ex, ey, ie, je, di, dj = w
     if _in_one_tile(ie, je, di, dj, kernel, shift):
         t = tile_of(table, tox, toy, shift, ie, je)
         if t < 0:
             return math.inf, 0.0, 0.0
-        return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, ie, je, di, dj, kernel, res, ex,
-                               ey, MX)
+        return _window_in_tile(pool, st, t, (ie - kernel) & m, (je - kernel) & m, w, kernel, res, MX)
     best = math.inf
     bmx = bmy = 0.0
     for xx in range(-kernel, kernel + 1):
@@ -345,16 +250,19 @@ def patch_workspace(slots: int, beams: int):
     """Room for the patches of ``slots`` climbs at once, ``beams`` beams each, laid out as tiles are (row = y):
     occupancy state (0: hits / visits below occ_thr or unobserved, 1: equal, 2: above), the mean hit point's
     offsets (MX, MY), patch origin."""
-    return (np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE), dtype=np.uint8),
-            np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.uint8),
-            np.zeros((slots, beams, 2), dtype=np.int64))
+    return Patches(np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE), dtype=np.uint8),
+                   np.zeros((slots, beams, PATCH_SIDE, PATCH_SIDE, 2), dtype=np.uint8),
+                   np.zeros((slots, beams, 2), dtype=np.int64))
 
 
 @njit(cache=True)
-def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by, occ, mean, org):
+def read_patches(grid, x, y, th, beams, patches):
     """The cells around each beam's end point at pose (x, y, th), PATCH_SIDE a side: their state (``st``; 0
     where never observed) into ``occ[b]``, the mean hit point's offsets (MX, MY) into ``mean[b]``, and
-    the patch's first cell into ``org[b]``."""
+    the patch's first cell into ``org[b]`` (``patches`` = (occ, mean, org))."""
+    pool, st, table, tox, toy, shift, res = grid
+    mount, bx, by = beams.mount, beams.bx, beams.by
+    occ, mean, org = patches
     lx, ly, cl, sl = laser_frame(x, y, th, mount)
     inv = 1.0 / res
     m = (1 << shift) - 1
@@ -381,30 +289,32 @@ def read_patches(pool, st, table, tox, toy, shift, res, x, y, th, mount, bx, by,
 
 
 @njit(cache=True, inline="always")
-def nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie, je, di, dj, kernel):
+def nearest_patched(grid, m, patches, b, w, kernel):
     """:func:`nearest` for beam b's end point, from its patch (:func:`read_patches`) where the window and its
     back cells lie inside the patch, from the map where they do not: (d^2, mx, my)."""
+    occ, mean, org = patches
+    ex, ey, ie, je, di, dj = w
     a0 = ie - kernel - org[b, 0]
     c0 = je - kernel - org[b, 1]
     if not (a0 + min(di, 0) >= 0 and a0 + 2 * kernel + max(di, 0) < PATCH_SIDE
             and c0 + min(dj, 0) >= 0 and c0 + 2 * kernel + max(dj, 0) < PATCH_SIDE):
-        return nearest(pool, st, table, tox, toy, shift, res, m, ex, ey, ie, je, di, dj, kernel)
-    return _window_in_tile(mean, occ, b, a0, c0, ie, je, di, dj, kernel, res, ex, ey, 0)
+        return nearest(grid, m, w, kernel)
+    return _window_in_tile(mean, occ, b, a0, c0, w, kernel, grid.res, 0)
 
 
 @njit(cache=True)
-def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, by, fx, fy, kernel, sigma, occ, mean,
-                   org, work, out):
+def scores_patched(grid, poses, n, beams, kernel, sigma, patches, work, out):
     """``out[j]`` = the score of :func:`score_pose` at ``poses[j]``, j < n, with each beam's cells read from its
     patch (:func:`read_patches`) where its window and back cells lie inside it, from the map where they do not.
     The poses are taken beam by beam (a beam's patch is read once for all of them); each pose's sum runs over
     the beams in order with score_pose's arithmetic, so the results are the same to the bit. ``work``: (n, 4)
     scratch."""
+    mount, bx, by, fx, fy = beams
     for j in range(n):
         work[j, 0], work[j, 1], work[j, 2], work[j, 3] = laser_frame(poses[j, 0], poses[j, 1], poses[j, 2], mount)
         out[j] = 0.0
-    inv = 1.0 / res
-    m = (1 << shift) - 1
+    inv = 1.0 / grid.res
+    m = (1 << grid.shift) - 1
     ks = 0.5 / (sigma * sigma)
     for b in range(bx.shape[0]):
         for j in range(n):
@@ -412,9 +322,8 @@ def scores_patched(pool, st, table, tox, toy, shift, res, poses, n, mount, bx, b
             ly = work[j, 1]
             cl = work[j, 2]
             sl = work[j, 3]
-            ex, ey, ie, je, di, dj = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
-            best = nearest_patched(pool, st, table, tox, toy, shift, res, m, occ, mean, org, b, ex, ey, ie, je, di,
-                                   dj, kernel)[0]
+            w = end_cell(lx, ly, cl, sl, bx[b], by[b], fx[b], fy[b], inv)
+            best = nearest_patched(grid, m, patches, b, w, kernel)[0]
             if best < math.inf:
                 out[j] += math.exp(-best * ks)
 

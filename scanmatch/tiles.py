@@ -20,8 +20,15 @@ live beside the pool in a float32 array ``(M, T, T)`` for the maps that keep the
 that do not).
 """
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
+
+# One map as the kernels read it: the tile pool, the cells' occupancy states (the pool's STATE bytes, or a
+# patch's), the map's table of tile ids (a stack of tables, one a map, where a kernel reads many maps), the
+# table's origin in tiles, log2 of the tile side, and the cell size in metres.
+Grid = namedtuple("Grid", ["pool", "st", "table", "tox", "toy", "shift", "res"])
 
 HITS, VISITS, MX, MY, STATE = 0, 1, 2, 3, 4
 NCH = 5

@@ -8,8 +8,8 @@ from scipy.optimize import least_squares
 
 from reference import matches_ref
 from scanmatch.optimize import fit_mode, fit_pass, hill_climb
-from scanmatch.score import score_pose, used_beams
-from test_score import RES, _m, _map, _scan_at, _slot
+from scanmatch.score import Beams, score_pose, used_beams
+from test_score import RES, _climb, _m, _map, _scan_at, _slot
 
 SIGMA = 0.05
 OCC_THR = 0.1   # GridSet's default, as the mapper keeps the cell states
@@ -42,13 +42,12 @@ def test_fit_pass_gives_the_score_and_the_weighted_least_squares_motion():
 
     g, (bx, by, fx, fy) = _scene()
     cells = _dense_cells(g)   # the map's cells read out one by one, as tests/test_score.py compares them
-    occ, mean, org = _slot(0)
+    beams = Beams(MOUNT, bx, by, fx, fy)
     rng = np.random.default_rng(3)
     for _ in range(8):
         p = TRUTH + rng.normal(0, [0.02, 0.02, 0.01])
-        sc, nf, nx, ny, nt = fit_pass(*_m(g), p[0], p[1], p[2], MOUNT, bx, by, fx, fy, 1, SIGMA, occ, mean, org,
-                                      False)
-        assert sc == score_pose(*_m(g), p[0], p[1], p[2], MOUNT, bx, by, fx, fy, 1, SIGMA, 0.075, -0.5)[0]
+        sc, nf, nx, ny, nt = fit_pass(_m(g), p[0], p[1], p[2], beams, 1, SIGMA, _slot(0), False)
+        assert sc == score_pose(_m(g), p[0], p[1], p[2], beams, 1, SIGMA, 0.075, -0.5)[0]
         ms = matches_ref(cells, RES, p, MOUNT, bx, by, fx, fy, 1, OCC_THR)
         used = np.array([m is not None for m in ms])
         assert nf == used.sum() > 20
@@ -70,21 +69,21 @@ def test_fit_from_patches_equals_fit_from_the_map():
     rng = np.random.default_rng(5)
     for _ in range(10):
         s = TRUTH + rng.normal(0, [0.03, 0.03, 0.02])
-        args = (*_m(g), s[0], s[1], s[2], MOUNT, bx, by, fx, fy, 1, SIGMA, 10)
-        assert fit_mode(*args, *_slot(bx.size)) == fit_mode(*args, *_slot(0))
+        args = (_m(g), s[0], s[1], s[2], Beams(MOUNT, bx, by, fx, fy), 1, SIGMA, 10)
+        assert fit_mode(*args, _slot(bx.size)) == fit_mode(*args, _slot(0))
 
 
 def test_fit_never_lowers_the_score_and_returns_the_score_at_its_pose():
     g, (bx, by, fx, fy) = _scene()
+    beams = Beams(np.zeros(3), bx, by, fx, fy)
     rng = np.random.default_rng(7)
     for _ in range(10):
         s = TRUTH + rng.normal(0, [0.03, 0.03, 0.02])
-        x, y, t, sc, passes = fit_mode(*_m(g), s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy, 1, SIGMA, 10,
-                                       *_slot(bx.size))
-        start = score_pose(*_m(g), s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy, 1, SIGMA, 0.075, -0.5)[0]
+        x, y, t, sc, passes = fit_mode(_m(g), s[0], s[1], s[2], beams, 1, SIGMA, 10, _slot(bx.size))
+        start = score_pose(_m(g), s[0], s[1], s[2], beams, 1, SIGMA, 0.075, -0.5)[0]
         assert sc >= start
         assert 1 <= passes <= 11
-        assert sc == score_pose(*_m(g), x, y, t, np.zeros(3), bx, by, fx, fy, 1, SIGMA, 0.075, -0.5)[0]
+        assert sc == score_pose(_m(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
 
 
 @pytest.mark.parametrize("offset", [(0.12, -0.08, 0.04), (-0.15, 0.1, -0.05), (0.05, 0.15, 0.0)])
@@ -93,11 +92,11 @@ def test_climb_with_the_fit_recovers_a_known_offset_in_fewer_evaluations(offset)
     climb does (tests/test_score.py), in fewer evaluations."""
     g, (bx, by, fx, fy) = _scene()
     start = TRUTH + offset
-    args = (*_m(g), start[0], start[1], start[2], np.zeros(3), bx, by, fx, fy, 1, SIGMA, 0.075, -0.5, 0.05, 0.05,
-            5, 1, *_slot(bx.size))
-    x, y, t, s, evals = hill_climb(*args, 10)
+    beams = Beams(np.zeros(3), bx, by, fx, fy)
+    args = (_m(g), start[0], start[1], start[2], beams, 1, SIGMA, 0.075, -0.5)
+    x, y, t, s, evals = hill_climb(*args, _climb(0.05, 0.05, 5, 1, 10), _slot(bx.size))
     assert np.hypot(x - TRUTH[0], y - TRUTH[1]) < 0.02
     assert abs(t - TRUTH[2]) < 0.01
-    assert s == score_pose(*_m(g), x, y, t, np.zeros(3), bx, by, fx, fy, 1, SIGMA, 0.075, -0.5)[0]
-    assert evals < hill_climb(*args, 0)[4]
+    assert s == score_pose(_m(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
+    assert evals < hill_climb(*args, _climb(0.05, 0.05, 5, 1, 0), _slot(bx.size))[4]
 

@@ -45,11 +45,11 @@ def test_sample_moments_match_the_model():
 def test_density_peaks_at_the_odometry_pose():
     rot1, trans, rot2 = 0.1, 0.8, 0.05
     x, y, t = motion.apply(0, 0, 0, rot1, trans, rot2)
-    top = motion.log_density(0, 0, 0, x, y, t, rot1, trans, rot2, 0.1, 0.2, 0.1, 0.2, motion.PR)
+    top = motion.log_density(0, 0, 0, x, y, t, (rot1, trans, rot2), motion.noise(0.1, 0.2, 0.1, 0.2, motion.PR))
     assert top == pytest.approx(0.0, abs=1e-9)
     for d in ((0.05, 0, 0), (0, 0.05, 0), (0, 0, 0.05)):
-        assert motion.log_density(0, 0, 0, x + d[0], y + d[1], t + d[2], rot1, trans, rot2, 0.1, 0.2, 0.1, 0.2,
-                                  motion.PR) < top
+        assert motion.log_density(0, 0, 0, x + d[0], y + d[1], t + d[2], (rot1, trans, rot2),
+                                  motion.noise(0.1, 0.2, 0.1, 0.2, motion.PR)) < top
 
 
 def test_local_model_sample_moments_match_the_model():
@@ -80,7 +80,7 @@ def test_local_density_is_the_gaussian_of_the_local_increment():
     q = (1.03, 0.18, -0.58)
     d = motion.local_delta(*start, *q)
     want = -0.5 * (((d[0] - inc[0]) / sx) ** 2 + ((d[1] - inc[1]) / sy) ** 2 + ((d[2] - inc[2]) / st) ** 2)
-    assert motion.log_density(*start, *q, *inc, srr, srt, str_, stt, motion.LOCAL) == pytest.approx(want)
+    assert motion.log_density(*start, *q, tuple(inc), motion.noise(srr, srt, str_, stt, motion.LOCAL)) == pytest.approx(want)
 
 
 def test_turning_in_place_does_not_rule_out_a_small_sideways_error():
@@ -93,8 +93,8 @@ def test_turning_in_place_does_not_rule_out_a_small_sideways_error():
     pr = motion.decompose(0, 0, 0, x, y, t)
     loc = motion.local_delta(0, 0, 0, x, y, t)
     q = (x, y + 0.02, t)
-    lp_pr = motion.log_density(0, 0, 0, *q, *pr, srr, srt, str_, stt, motion.PR)
-    lp_loc = motion.log_density(0, 0, 0, *q, *loc, srr, srt, str_, stt, motion.LOCAL)
+    lp_pr = motion.log_density(0, 0, 0, *q, tuple(pr), motion.noise(srr, srt, str_, stt, motion.PR))
+    lp_loc = motion.log_density(0, 0, 0, *q, tuple(loc), motion.noise(srr, srt, str_, stt, motion.LOCAL))
     assert lp_pr < -0.5 * 30 ** 2
     assert lp_loc > -0.5
 

@@ -8,8 +8,8 @@ from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.sim import raycast, world_segments
 from reference import integrate_ref, matches_ref, nearest_occupied_ref, score_ref
 from scanmatch.field import likelihood_field, nearest_distance
-from scanmatch.optimize import hill_climb
-from scanmatch.score import (loglik_offsets, loglik_offsets_paired, patch_workspace, read_patches, score_pose,
+from scanmatch.optimize import Climb, hill_climb
+from scanmatch.score import (Beams, Patches, loglik_offsets_paired, patch_workspace, read_patches, score_pose,
                              scores_patched, used_beams)
 
 MODEL = SensorModel(max_range=30.0, max_urange=29.0)
@@ -28,12 +28,16 @@ def _scan_at(pose, n=181):
 def _slot(beams):
     """One climb's patch slot with room for ``beams`` beams (0: no room, the climb reads the map)."""
     occ, mean, org = patch_workspace(1, beams)
-    return occ[0], mean[0], org[0]
+    return Patches(occ[0], mean[0], org[0])
 
 
 def _m(g):
     """Map 0 of grid set g as the scan matcher's functions take it."""
-    return g.pool, g.state, g.tables[0], g.tox, g.toy, g.tile_shift, g.resolution
+    return g.view(0)
+
+
+def _climb(lstep, astep, iterations, coarse=1, fit=0, fit_from=2):
+    return Climb(float(lstep), float(astep), int(iterations), int(coarse), int(fit), int(fit_from))
 
 
 def _map(poses, res=0.047):
@@ -56,8 +60,7 @@ def test_score_matches_reference():
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     for _ in range(20):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
-        got = score_pose(*_m(g), p[0], p[1], p[2], np.zeros(3),
-                         bx, by, fx, fy, 1, 0.05, 0.075, -0.5)
+        got = score_pose(_m(g), p[0], p[1], p[2], Beams(np.zeros(3), bx, by, fx, fy), 1, 0.05, 0.075, -0.5)
         ref = score_ref(cells, RES, p, np.zeros(3), bx, by, fx, fy, 1, 0.1, 0.05, 0.075, -0.5)
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
 
@@ -72,14 +75,12 @@ def test_hill_climb_recovers_a_known_offset(offset, coarse):
     r, a = _scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     start = truth + offset
-    x, y, t, s, _ = hill_climb(*_m(g), start[0], start[1],
-                               start[2], np.zeros(3), bx, by, fx, fy, 1, 0.05, 0.075, -0.5, 0.05, 0.05, 5,
-                               coarse, *_slot(bx.size))
+    x, y, t, s, _ = hill_climb(_m(g), start[0], start[1], start[2], Beams(np.zeros(3), bx, by, fx, fy), 1, 0.05,
+                               0.075, -0.5, _climb(0.05, 0.05, 5, coarse), _slot(bx.size))
     assert np.hypot(x - truth[0], y - truth[1]) < 0.02
     assert abs(t - truth[2]) < 0.01
     # the score returned is the full scan's, at the sharp sigma, at the pose returned
-    full = score_pose(*_m(g), x, y, t, np.zeros(3), bx, by, fx, fy,
-                      1, 0.05, 0.075, -0.5)[0]
+    full = score_pose(_m(g), x, y, t, Beams(np.zeros(3), bx, by, fx, fy), 1, 0.05, 0.075, -0.5)[0]
     assert s == full
 
 
@@ -90,9 +91,9 @@ def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
     r, a = _scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     s = truth + (0.03, -0.02, 0.01)
-    args = (*_m(g), s[0], s[1], s[2], np.zeros(3), bx, by, fx, fy,
-            1, 0.05, 0.075, -0.5, 0.0125, 0.0125, 3)
-    assert hill_climb(*args, 1, *_slot(bx.size)) == hill_climb(*args, 4, *_slot(bx.size))
+    args = (_m(g), s[0], s[1], s[2], Beams(np.zeros(3), bx, by, fx, fy), 1, 0.05, 0.075, -0.5)
+    assert (hill_climb(*args, _climb(0.0125, 0.0125, 3, 1), _slot(bx.size))
+            == hill_climb(*args, _climb(0.0125, 0.0125, 3, 4), _slot(bx.size)))
 
 
 @pytest.mark.parametrize("coarse", [1, 4])
@@ -106,9 +107,9 @@ def test_climb_from_patches_equals_climb_from_the_map(coarse):
     rng = np.random.default_rng(11)
     for _ in range(12):
         s = truth + rng.normal(0, [0.08, 0.08, 0.05])
-        args = (*_m(g), s[0], s[1], s[2], np.array([0.1, 0.0, 0.02]),
-                bx, by, fx, fy, 1, 0.05, 0.075, -0.5, 0.05, 0.05, 5, coarse)
-        assert hill_climb(*args, *_slot(bx.size)) == hill_climb(*args, *_slot(0))
+        args = (_m(g), s[0], s[1], s[2], Beams(np.array([0.1, 0.0, 0.02]), bx, by, fx, fy), 1, 0.05, 0.075, -0.5,
+                _climb(0.05, 0.05, 5, coarse))
+        assert hill_climb(*args, _slot(bx.size)) == hill_climb(*args, _slot(0))
 
 
 def test_score_from_patches_equals_score_pose_to_the_bit():
@@ -118,20 +119,18 @@ def test_score_from_patches_equals_score_pose_to_the_bit():
     r, a = _scan_at((6.0, 2.5, 0.1))
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     mount = np.array([0.2, -0.1, 0.05])
-    occ, mean, org = _slot(bx.size)
+    slot = _slot(bx.size)
+    beams = Beams(mount, bx, by, fx, fy)
     c = np.array([6.0, 2.5, 0.1]) + (0.012, -0.007, 0.004)
-    read_patches(*_m(g), c[0], c[1], c[2], mount, bx, by, occ,
-                 mean, org)
-    assert (occ == 2).any() and (occ == 0).any()
+    read_patches(_m(g), c[0], c[1], c[2], beams, slot)
+    assert (slot.occ == 2).any() and (slot.occ == 0).any()
     rng = np.random.default_rng(7)
     for scale in (0.01, 0.3):
         for n in (1, 5, 6):
             poses = c + rng.normal(0, [scale, scale, scale / 3], (n, 3))
             got = np.empty(n)
-            scores_patched(*_m(g), poses, n, mount, bx, by, fx, fy, 1,
-                           0.05, occ, mean, org, np.empty((n, 4)), got)
-            want = [score_pose(*_m(g), p[0], p[1], p[2], mount, bx, by,
-                               fx, fy, 1, 0.05, 0.075, -0.5)[0] for p in poses]
+            scores_patched(_m(g), poses, n, beams, 1, 0.05, slot, np.empty((n, 4)), got)
+            want = [score_pose(_m(g), p[0], p[1], p[2], beams, 1, 0.05, 0.075, -0.5)[0] for p in poses]
             assert got.tolist() == want
 
 
@@ -181,7 +180,7 @@ def test_loglik_offsets_paired_hold_the_pairs_of_the_mode(spread):
     for _ in range(6):
         p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.03, 0.03, 0.02])
         got = np.empty(offsets.shape[0])
-        loglik_offsets_paired(*_m(g), p[0], p[1], p[2], offsets, mount, bx, by, fx, fy, 1, 0.075, -0.5, got)
+        loglik_offsets_paired(_m(g), p[0], p[1], p[2], offsets, Beams(mount, bx, by, fx, fy), 1, 0.075, -0.5, got)
         ms = matches_ref(cells, RES, p, mount, bx, by, fx, fy, 1, 0.1)
         used = np.array([m is not None for m in ms])
         assert used.sum() > 20 and (~used).sum() > 0
@@ -196,22 +195,5 @@ def test_loglik_offsets_paired_hold_the_pairs_of_the_mode(spread):
             want = -((ex - tgt[:, 0]) ** 2 + (ey - tgt[:, 1]) ** 2).sum() / 0.075 + (~used).sum() * -0.5 / 0.075
             assert got[j] == pytest.approx(want, rel=1e-9, abs=1e-9)
         centre = int(np.flatnonzero((offsets == 0).all(axis=1))[0])
-        ll = score_pose(*_m(g), p[0], p[1], p[2], mount, bx, by, fx, fy, 1, 0.05, 0.075, -0.5)[1]
+        ll = score_pose(_m(g), p[0], p[1], p[2], Beams(mount, bx, by, fx, fy), 1, 0.05, 0.075, -0.5)[1]
         assert got[centre] == pytest.approx(ll, rel=1e-12, abs=1e-12)
-
-
-@pytest.mark.parametrize("spread", [1.0, 40.0])
-def test_loglik_offsets_equal_score_pose_to_the_bit(spread):
-    """The proposal's grid of poses evaluated at once gives score_pose's log-likelihood at each pose, bit for
-    bit: the proposal's own grid (spread 1: the patch path) and one 40 times as wide (beams whose end points
-    leave the patch take the pose-by-pose path)."""
-    g, (bx, by, fx, fy), offsets, mount = _proposal_scene(spread)
-    rng = np.random.default_rng(5)
-    for _ in range(10):
-        p = np.array([6.0, 2.5, 0.1]) + rng.normal(0, [0.05, 0.05, 0.03])
-        got = np.empty(offsets.shape[0])
-        loglik_offsets(*_m(g), p[0], p[1], p[2], offsets, mount,
-                       bx, by, fx, fy, 1, 0.075, -0.5, got)
-        want = [score_pose(*_m(g), p[0] + o[0], p[1] + o[1],
-                           p[2] + o[2], mount, bx, by, fx, fy, 1, 0.05, 0.075, -0.5)[1] for o in offsets]
-        assert got.tolist() == want
