@@ -11,10 +11,10 @@ import os
 import numpy as np
 
 from rbpf.errors import InputError
+from rbpf.occupancy import OCCUPIED_THRESH as OCCUPIED
 
 # panel colours (RGB): the trajectories, and the occupied cells in the overlay
 COLOURS = {"odometry": (20, 150, 60), "filter": (220, 40, 40), "scan matching": (30, 120, 230)}
-OCCUPIED = 0.65
 
 
 def find_relations(log: str):

@@ -185,7 +185,6 @@ class ParticleFilter:
         self.updates = 0
         self.resamplings = 0
         self.times = defaultdict(float)
-        self.last = {}
         self._all = np.arange(n, dtype=np.int64)
         self._patches = PatchSlots(min(n, CLIMB_GROUPS_PER_THREAD * numba.get_num_threads()))
 
@@ -284,5 +283,4 @@ class ParticleFilter:
         self.last_odom = np.array(scan.odom, dtype=np.float64)
         self.updates += 1
         info.update(neff=ne, resampled=resampled, weights=w)
-        self.last = info
         return info

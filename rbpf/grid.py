@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 
 from rbpf.raycast import ray_cells
-from scanmatch.tiles import HITS, MX, MY, NCH, STATE, VISITS, empty_log_odds, empty_pool, state_of
+from scanmatch.tiles import HITS, MX, MY, NCH, STATE, VISITS, empty_log_odds, empty_pool, state_of, tile_of
 
 LO = -1   # GridSet.window's channel for the log-odds (kept beside the pool, not in it)
 
@@ -277,17 +277,6 @@ class GridSet:
     def nbytes_in_use(self) -> int:
         return self.tiles_in_use * self.tile_bytes + self.tables.nbytes
 
-    # ---- coordinates (the one place they are defined) --------------------------------------------------
-    def world_to_cell(self, x, y):
-        """Global cell indices (i, j) of world points (metres)."""
-        r = self.resolution
-        return np.floor(np.asarray(x) / r).astype(np.int64), np.floor(np.asarray(y) / r).astype(np.int64)
-
-    def cell_to_world(self, i, j):
-        """World coordinates of cell centres."""
-        r = self.resolution
-        return (np.asarray(i) + 0.5) * r, (np.asarray(j) + 0.5) * r
-
     # ---- growth ------------------------------------------------------------------------------------
     def _grow_pool(self, at_least: int) -> None:
         old = self.capacity
@@ -356,11 +345,6 @@ class GridSet:
         if of.shape != (self.n_maps,) or (of < 0).any() or (of >= self.n_maps).any() or (of[of] != of).any():
             raise ValueError("adopt: of[k] must be a map index whose own source is itself")
         _adopt(self.tables, self.ref, self.free_stack, self.free_top, of)
-
-    def release(self) -> None:
-        """Drop every map (tile counts return to zero)."""
-        _release(self.tables, self.ref, self.free_stack, self.free_top)
-        self.tables = np.full_like(self.tables, -1)
 
     def discard(self) -> None:
         """Drop every map and the pool with them, handing its memory back (the particles' maps once the run is
@@ -457,16 +441,6 @@ def _page_release():
     return release
 
 
-@njit(cache=True, inline="always")
-def tile_at(table, tox, toy, tshift, i, j):
-    """Pool index of the tile holding global cell (i, j) in one map's table, -1 when none."""
-    tx = (i >> tshift) - tox
-    ty = (j >> tshift) - toy
-    if ty < 0 or ty >= table.shape[0] or tx < 0 or tx >= table.shape[1]:
-        return -1
-    return table[ty, tx]
-
-
 @njit(cache=True)
 def _copy_window(pool, table, tox, toy, tshift, i0, j0, channel, out):
     m = (1 << tshift) - 1
@@ -475,6 +449,6 @@ def _copy_window(pool, table, tox, toy, tshift, i0, j0, channel, out):
         j = j0 + r
         for c in range(w):
             i = i0 + c
-            t = tile_at(table, tox, toy, tshift, i, j)
+            t = tile_of(table, tox, toy, tshift, i, j)
             if t >= 0:
                 out[r, c] = pool[t, j & m, i & m, channel]

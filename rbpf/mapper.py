@@ -31,13 +31,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from rbpf.outputs import OCCUPIED_THRESH
+from rbpf.occupancy import OCCUPIED_THRESH, log_odds
 from rbpf.raycast import max_cells, ray_cells
 from scanmatch.tiles import HITS, MARK, MX, MY, QSCALE, STATE, VISITS, VISITS_MAX, occupancy_state
 
 
 # no-return rays stop at cells the map files call occupied
-STOP_LO = math.log(OCCUPIED_THRESH / (1.0 - OCCUPIED_THRESH))
+STOP_LO = log_odds(OCCUPIED_THRESH)
 
 
 class SensorModel(NamedTuple):
@@ -269,6 +269,3 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     _integrate(grids.view(), grids.lo, grids.occ_thr, which, (sx, sy, ex, ey), hit, noret, update, nbuf)
 
 
-def probability(lo: np.ndarray) -> np.ndarray:
-    """Occupancy probability from log-odds: p = 1 - 1 / (1 + exp(l))."""
-    return 1.0 - 1.0 / (1.0 + np.exp(lo))

@@ -7,8 +7,9 @@ import math
 import numpy as np
 from numba import njit
 
-from rbpf.grid import LO, GridSet, tile_at
-from scanmatch.tiles import HITS, VISITS
+from rbpf.grid import LO, GridSet
+from rbpf.occupancy import FREE_THRESH, OCCUPIED_THRESH, probability
+from scanmatch.tiles import HITS, VISITS, tile_of
 
 
 def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
@@ -27,7 +28,7 @@ def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
             prob = hits / visits
     else:
         lo = grids.window(k, i0, j0, w, h, LO)
-        prob = 1.0 - 1.0 / (1.0 + np.exp(lo))
+        prob = probability(lo)
     prob = prob.astype(np.float32)
     prob[visits <= 0] = np.nan
     # crop to the observed cells
@@ -41,7 +42,7 @@ def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
     return prob, (i0 * grids.resolution, j0 * grids.resolution)
 
 
-def map_quality(prob: np.ndarray, occupied=0.65, free=0.196) -> dict:
+def map_quality(prob: np.ndarray, occupied=OCCUPIED_THRESH, free=FREE_THRESH) -> dict:
     """Share of observed cells that are confidently occupied / free, and the mean cell entropy (bits)."""
     known = prob[np.isfinite(prob)]
     if known.size == 0:
@@ -89,7 +90,7 @@ def _thumbnail(grid, lo, window, counting, out):
         rr = r // f
         for c in range(w):
             i = i0 + c
-            t = tile_at(table, tox, toy, tshift, i, j)
+            t = tile_of(table, tox, toy, tshift, i, j)
             if t < 0:
                 continue
             vis = np.float64(pool[t, j & m, i & m, VISITS])

@@ -32,6 +32,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rbpf import poses
+
 SIGMA_FLOOR = 1e-3
 PR = 0         # Probabilistic Robotics 5.4: (rot1, trans, rot2)
 LOCAL = 1      # robot-frame (forward, left, turn) Gaussian, as GMapping samples
@@ -39,9 +41,8 @@ LATERAL = 0.3  # the local model's cross-coupling: x noise from y motion and bac
 MODELS = {"pr": PR, "local": LOCAL}
 
 
-@njit(cache=True, inline="always")
-def wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+# the angle wrap of rbpf.poses, compiled for the kernels (one rule, one source)
+wrap = njit(cache=True, inline="always")(poses.wrap)
 
 
 @njit(cache=True)
@@ -151,14 +152,6 @@ def sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth):
             out[k, 1] = y
             out[k, 2] = t
     return out
-
-
-def sample(poses, i0, i1, i2, noise, srr, srt, str_, stt, model, fxy=SIGMA_FLOOR, fth=SIGMA_FLOOR):
-    """New poses (N, 3): each pose moved by the one increment (i0, i1, i2) perturbed with ``noise`` (N, 3)
-    standard normals."""
-    inc = np.empty((poses.shape[0], 3))
-    inc[:] = (i0, i1, i2)
-    return sample_each(poses, inc, noise, srr, srt, str_, stt, model, fxy, fth)
 
 
 def increment(a, b, model=0):

@@ -75,7 +75,6 @@ class KissStream:
                 voxel = cfg.kissVoxel or default_voxel(scan.ranges[scan.ranges < cfg.maxRange], step)
                 kiss = KissOdometry(max_range=cfg.maxUrange, voxel_size=voxel, threads=cfg.kissThreads,
                                     fixed_threshold=3.0 * voxel)
-                self.voxel = voxel
             wheel = np.asarray(scan.odom, dtype=np.float64)
             guess = None
             if cfg.odometry == "fused" and prev is not None:

@@ -13,6 +13,7 @@ import zlib
 import numpy as np
 
 from rbpf.errors import OutputError
+from rbpf.occupancy import FREE_THRESH, OCCUPIED_THRESH
 
 
 def ensure_dir(path) -> str:
@@ -95,8 +96,6 @@ def write_npy(path, arr) -> None:
 
 
 # ---- maps ------------------------------------------------------------------------------------------
-OCCUPIED_THRESH = 0.65   # also where the mapper stops no-return rays (rbpf.mapper.STOP_LO)
-FREE_THRESH = 0.196
 
 
 def map_image(prob: np.ndarray) -> np.ndarray:

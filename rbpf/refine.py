@@ -5,6 +5,7 @@ import math
 from numba import njit, prange
 
 from rbpf.filter import NULL_LIKELIHOOD
+from rbpf.motion import wrap
 from scanmatch.optimize import hill_climb
 from scanmatch.score import Beams, Patches
 
@@ -28,9 +29,9 @@ def refine_batch(grid, starts, batch, counts, kernel, sigma, lsigma, climb, min_
             beams = Beams(mounts[q], bx[q, :n], by[q, :n], fx[q, :n], fy[q, :n])
             x, y, t, sc, _ = hill_climb(grid, starts[q, 0], starts[q, 1], starts[q, 2], beams, kernel, sigma, lsigma,
                                         NULL_LIKELIHOOD, climb, Patches(occ[g], mean[g], org[g]))
-            dt = (t - starts[q, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            dt = wrap(t - starts[q, 2])
             if sc > min_score and math.hypot(x - starts[q, 0], y - starts[q, 1]) < 0.3 and abs(dt) < 0.2:
                 out[q, 0] = x
                 out[q, 1] = y
-                out[q, 2] = (t + math.pi) % (2.0 * math.pi) - math.pi
+                out[q, 2] = wrap(t)
     return out

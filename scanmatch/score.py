@@ -17,8 +17,8 @@ to within a few centimetres; as a standard deviation the same default gives a pe
 matcher tests recover a known offset to < 2 cm, which the GMapping form does not).
 
 This is the likelihood field (Probabilistic Robotics 6.4) truncated at kernelSize cells and evaluated only
-where it is needed, so no field is ever built per update; :func:`scanmatch.field.likelihood_field` builds
-the same field densely for a window, and the tests check the two agree.
+where it is needed, so no field is ever built per update; tests/reference.py scores the same beams cell by
+cell, and the tests check the two agree.
 """
 
 import math

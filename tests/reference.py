@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 
 STOP_LO = math.log(0.65 / 0.35)   # written out here: the reference does not import the kernel's constants
 
@@ -135,19 +134,6 @@ def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, l
         else:
             l += null_lik / lsigma
     return s, l, nf
-
-
-def nearest_occupied_ref(occupied, kernel):
-    """Distance (cells) from each cell centre to the nearest occupied cell centre within kernel cells."""
-    h, w = occupied.shape
-    out = np.full((h, w), np.inf)
-    for r in range(h):
-        for c in range(w):
-            for rr in range(max(0, r - kernel), min(h, r + kernel + 1)):
-                for cc in range(max(0, c - kernel), min(w, c + kernel + 1)):
-                    if occupied[rr, cc]:
-                        out[r, c] = min(out[r, c], math.hypot(rr - r, cc - c))
-    return out
 
 
 def best_pose_ref(level0, x0, y0, res, pts, guess, cells, steps, da):

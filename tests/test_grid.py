@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -42,7 +44,10 @@ def test_counts_return_to_zero_and_tiles_are_reused():
     live = set(g.tables[0][g.tables[0] >= 0].tolist())
     assert all(g.ref[t] == 1 for t in live)
     assert g.tiles_in_use == len(live)
-    g.release()
+    from rbpf.grid import _release
+
+    _release(g.tables, g.ref, g.free_stack, g.free_top)     # every map dropped
+    g.tables[:] = -1
     assert g.tiles_in_use == 0
     assert np.all(g.ref == 0)
     # reuse: the pool does not grow for the same work again
@@ -58,19 +63,10 @@ def test_grows_in_every_direction():
         integrate_scan(g, [0], np.array([[x, y, t]]), np.zeros(3), r, np.zeros(1), MODEL)
     for x, y, t in [(0, 0, 0), (-100, -50, np.pi), (200, 80, 0.5), (-7, 300, -2.0)]:
         ex, ey = x + 9.0 * np.cos(t), y + 9.0 * np.sin(t)
-        i, j = g.world_to_cell(ex, ey)
+        i, j = math.floor(ex / 0.05), math.floor(ey / 0.05)
         assert g.window(0, int(i), int(j), 1, 1)[0, 0] > 0      # the hit cell
-        i0, j0 = g.world_to_cell(x + 0.01, y + 0.01)
+        i0, j0 = math.floor((x + 0.01) / 0.05), math.floor((y + 0.01) / 0.05)
         assert g.window(0, int(i0), int(j0), 1, 1)[0, 0] < 0    # the laser's own cell is free
-
-
-def test_world_cell_roundtrip():
-    g = GridSet(1, 0.05)
-    i, j = g.world_to_cell(np.array([-0.01, 0.0, 0.049, 0.05]), np.array([1.0, -1.0, 2.5, -0.075]))
-    assert i.tolist() == [-1, 0, 0, 1] and j.tolist() == [20, -20, 50, -2]
-    x, y = g.cell_to_world(i, j)
-    i2, j2 = g.world_to_cell(x, y)
-    assert i2.tolist() == i.tolist() and j2.tolist() == j.tolist()
 
 
 def test_pool_growth_moves_every_tile():

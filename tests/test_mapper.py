@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from rbpf.grid import GridSet
-from rbpf.mapper import SensorModel, integrate_scan, probability
+from rbpf.mapper import SensorModel, integrate_scan
+from rbpf.occupancy import probability
 from reference import integrate_ref, logodds_update_ref
 from rbpf.grid import LO
 from scanmatch.tiles import HITS, MX, MY, QSCALE, STATE, VISITS, VISITS_MAX

@@ -6,6 +6,12 @@ import pytest
 from rbpf import motion
 
 
+
+def _sample(poses, inc, noise, srr, srt, str_, stt, model):
+    """Every pose moved by the one increment ``inc``, perturbed with ``noise``."""
+    return motion.sample_each(poses, np.tile(np.asarray(inc, dtype=np.float64), (poses.shape[0], 1)), noise, srr,
+                              srt, str_, stt, model, motion.SIGMA_FLOOR, motion.SIGMA_FLOOR)
+
 def test_decompose_apply_roundtrip():
     rng = np.random.default_rng(0)
     for _ in range(300):
@@ -30,7 +36,7 @@ def test_sample_moments_match_the_model():
     srr, srt, str_, stt = 0.1, 0.2, 0.1, 0.2
     rot1, trans, rot2 = 0.3, 1.0, -0.2
     noise = rng.standard_normal((n, 3))
-    out = motion.sample(np.zeros((n, 3)), rot1, trans, rot2, noise, srr, srt, str_, stt, motion.PR)
+    out = _sample(np.zeros((n, 3)), (rot1, trans, rot2), noise, srr, srt, str_, stt, motion.PR)
     # recover the perturbed increments and compare their moments with the analytic ones
     inc = np.array([motion.decompose(0, 0, 0, *p) for p in out[:20000]])
     s1, st, s2 = motion.sigmas(rot1, trans, rot2, srr, srt, str_, stt)
@@ -58,8 +64,7 @@ def test_local_model_sample_moments_match_the_model():
     srr, srt, str_, stt = 0.1, 0.2, 0.1, 0.2
     start = np.array([1.0, -2.0, 0.7])
     inc = (0.4, 0.05, 0.3)                        # forward, left, turn in the start pose's frame
-    out = motion.sample(np.tile(start, (n, 1)), *inc, rng.standard_normal((n, 3)), srr, srt, str_, stt,
-                        motion.LOCAL)
+    out = _sample(np.tile(start, (n, 1)), inc, rng.standard_normal((n, 3)), srr, srt, str_, stt, motion.LOCAL)
     got = np.array([motion.local_delta(*start, *p) for p in out[:40000]])
     sx, sy, st = motion.local_sigmas(*inc, srr, srt, str_, stt)
     # the analytic standard deviations, written out: srr|dx| + str|dth| + 0.3 srr|dy| and so on

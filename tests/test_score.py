@@ -6,8 +6,7 @@ import pytest
 from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.sim import raycast, world_segments
-from reference import integrate_ref, matches_ref, nearest_occupied_ref, score_ref
-from scanmatch.field import likelihood_field, nearest_distance
+from reference import integrate_ref, matches_ref, score_ref
 from scanmatch.optimize import Climb, hill_climb
 from scanmatch.score import (Beams, Patches, loglik_offsets_paired, patch_workspace, read_patches, score_pose,
                              scores_patched, used_beams)
@@ -132,16 +131,6 @@ def test_score_from_patches_equals_score_pose_to_the_bit():
             scores_patched(_m(g), poses, n, beams, 1, 0.05, slot, np.empty((n, 4)), got)
             want = [score_pose(_m(g), p[0], p[1], p[2], beams, 1, 0.05, 0.075, -0.5)[0] for p in poses]
             assert got.tolist() == want
-
-
-def test_dense_field_against_brute_force():
-    rng = np.random.default_rng(3)
-    occ = rng.random((30, 40)) < 0.05
-    d = nearest_distance(occ, np.tile(np.arange(40) + 0.5, (30, 1)), np.tile((np.arange(30) + 0.5)[:, None], (1, 40)), 2)
-    np.testing.assert_allclose(d, nearest_occupied_ref(occ, 2))
-    f = likelihood_field(occ, 0.05, 0.05)
-    full = nearest_occupied_ref(occ, 60) * 0.05
-    np.testing.assert_allclose(f, np.exp(-full ** 2 / 0.05), rtol=1e-9)
 
 
 def test_used_beams_rules():

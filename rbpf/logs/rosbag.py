@@ -23,6 +23,7 @@ import numpy as np
 from rbpf.errors import InputError, LogFormatError, NoOdometryError
 from rbpf.logs.carmen import ReadStats
 from rbpf.logs.scan import Scan
+from rbpf.poses import wrap
 
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
@@ -149,9 +150,9 @@ class _Odometry:
         a = (t_ns - t0) / float(t1 - t0)
         p0, p1 = self.p[j - 1], self.p[j]
         d = p1 - p0
-        d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
+        d[2] = wrap(d[2])
         p = p0 + a * d
-        p[2] = math.atan2(math.sin(p[2]), math.cos(p[2]))
+        p[2] = wrap(p[2])
         return p, min(t_ns - t0, t1 - t_ns) * 1e-9
 
 
