@@ -109,7 +109,8 @@ def cmd_run(args) -> int:
     viz = _visualizer(args)
     with interruptible() as stop:
         m = api.run(args.log, args.out, config=cfg, progress=None, skip_bad_lines=args.skip_bad_lines, stop=stop,
-                    visualizer=viz, checkpoint_every=args.checkpoint_every, resume=bool(args.resume)).metrics
+                    visualizer=viz, checkpoint_every=args.checkpoint_every, resume=bool(args.resume),
+                    release_compiler_pages=not args.keep_llvm_pages).metrics
     _report_skipped(m)
     _report_ranges(m)
     for j in m.get("odometry_jumps", []):
@@ -256,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="save the filter state every N updates (Ctrl-C / SIGTERM always save one)")
     s.add_argument("--resume", metavar="DIR", help="continue the run whose checkpoint is in DIR (same log, config, seed)")
+    s.add_argument("--keep-llvm-pages", action="store_true",
+                   help="keep LLVM's code pages resident after the kernels are loaded (by default they are handed "
+                        "back to the system: 60-70 MB less peak memory)")
     g = s.add_argument_group("watching the filter in Rerun")
     g.add_argument("--rerun", action="store_true", help="spawn the Rerun viewer and stream the run to it")
     g.add_argument("--rrd", metavar="FILE", help="save a Rerun recording to FILE (open it with: rerun FILE)")

@@ -40,9 +40,11 @@ class RunJob:
     """``rbpf run``: the particle filter over a log; writes the corrected trajectory and map."""
 
     def __init__(self, log, out_dir, cfg: Config, skip_bad_lines=False, progress: bool | None = None,
-                 visualizer=None, stop=None, checkpoint_every: int = 0, resume: bool = False):
+                 visualizer=None, stop=None, checkpoint_every: int = 0, resume: bool = False,
+                 release_compiler_pages: bool = False):
         self.stop = stop if stop is not None else StopFlag()
         self.checkpoint_every = int(checkpoint_every)
+        self.release_compiler_pages = bool(release_compiler_pages)
         self.resume = None
         if resume:
             self.resume, cfg = _resume_state(out_dir)
@@ -142,8 +144,9 @@ class RunJob:
         bar = progress_bar("run", self.log, cfg, self.progress)
         stamps, odom = [], []
         cache = ScanCache()
-        # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.pages)
-        pages = CompilerPages(not os.environ.get("RBPF_KEEP_LLVM_PAGES"))
+        # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.pages): a
+        # process-wide change, made only when the caller asks (the CLI does, unless --keep-llvm-pages)
+        pages = CompilerPages(self.release_compiler_pages)
         last_k = start - 1
         t_read = 0.0
         t = time.perf_counter()

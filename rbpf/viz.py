@@ -120,11 +120,10 @@ def _set_sinks(rr, rec, spawn, rrd) -> None:
 
     sinks = []
     if spawn:
-        here = os.path.dirname(sys.executable)
-        if shutil.which("rerun") is None and os.path.isfile(os.path.join(here, "rerun")):
-            os.environ["PATH"] = here + os.pathsep + os.environ.get("PATH", "")
+        here = os.path.join(os.path.dirname(sys.executable), "rerun")
+        path = here if shutil.which("rerun") is None and os.path.isfile(here) else None
         try:
-            rec.spawn(connect=False)
+            rr.spawn(connect=False, executable_path=path, recording=rec)
         except Exception as e:
             raise OutputError(f"--rerun: cannot start the Rerun viewer ({e}); save a recording with --rrd FILE "
                               f"and open it with 'rerun FILE'") from None

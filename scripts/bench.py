@@ -34,7 +34,7 @@ from rbpf.pipeline import RunJob
 args = json.loads(sys.argv[1])
 cfg = Config.from_dict(args["config"], "bench")
 t_import = time.perf_counter() - t0
-m = RunJob(args["log"], args["out"], cfg, progress=False).run()
+m = RunJob(args["log"], args["out"], cfg, progress=False, release_compiler_pages=True).run()   # as rbpf run
 out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "import_s": t_import,
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
        "scans": m["scans"], "updates": m["updates"], "resamplings": m["resamplings"],
