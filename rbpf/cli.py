@@ -59,10 +59,6 @@ def _common_log(p: argparse.ArgumentParser) -> None:
                    "the bundled sample if omitted")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="read on past malformed lines and report how many were skipped, by reason")
-    p.add_argument("--scan-topic", dest="cfg_scanTopic", metavar="TOPIC", default=None,
-                   help="ROS bags: the LaserScan topic (default: the bag's only one)")
-    p.add_argument("--odom-topic", dest="cfg_odomTopic", metavar="TOPIC", default=None,
-                   help="ROS bags: the Odometry topic (default: the bag's only one, else /tf odom -> base)")
 
 
 def _report_ranges(m) -> None:
@@ -81,8 +77,6 @@ def cmd_map(args) -> int:
     compile_notice()
 
     cfg = _config_from(args)
-    if args.resolution is not None:
-        cfg = cfg.replace(delta=args.resolution)
     m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines).run()
     _report_skipped(m)
     _report_ranges(m)
@@ -260,13 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--keep-llvm-pages", action="store_true",
                    help="keep LLVM's code pages resident after the kernels are loaded (by default they are handed "
                         "back to the system: 60-70 MB less peak memory)")
-    g = s.add_argument_group("watching the filter in Rerun")
-    g.add_argument("--rerun", action="store_true", help="spawn the Rerun viewer and stream the run to it")
-    g.add_argument("--rrd", metavar="FILE", help="save a Rerun recording to FILE (open it with: rerun FILE)")
-    g.add_argument("--viz-top-k", type=int, default=4, metavar="K", help="maps of the K best particles (4)")
-    g.add_argument("--viz-map-every", type=int, default=25, metavar="N", help="log the maps every N updates (25)")
-    g.add_argument("--viz-map-px", type=int, default=512, metavar="PX",
-                   help="longest side of a logged map image in pixels; larger maps are max-pooled (512)")
+    _viz_options(s)
     _config_options(s)
     s.set_defaults(func=cmd_run)
 
@@ -287,7 +275,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
     s.add_argument("--poses", default="odometry", metavar="odometry|FILE",
                    help="'odometry' (default) or a 't x y theta' trajectory file (e.g. a run's trajectory.txt)")
-    s.add_argument("--resolution", type=float, default=None, metavar="M", help="cell size in metres (delta, 0.05)")
     _config_options(s, ("map", "input"))
     s.set_defaults(func=cmd_map)
 
@@ -314,6 +301,21 @@ def build_parser() -> argparse.ArgumentParser:
                    "marked, and a histogram")
     s.set_defaults(func=cmd_eval)
 
+    _simulate_parser(sub)
+    return p
+
+
+def _viz_options(s) -> None:
+    g = s.add_argument_group("watching the filter in Rerun")
+    g.add_argument("--rerun", action="store_true", help="spawn the Rerun viewer and stream the run to it")
+    g.add_argument("--rrd", metavar="FILE", help="save a Rerun recording to FILE (open it with: rerun FILE)")
+    g.add_argument("--viz-top-k", type=int, default=4, metavar="K", help="maps of the K best particles (4)")
+    g.add_argument("--viz-map-every", type=int, default=25, metavar="N", help="log the maps every N updates (25)")
+    g.add_argument("--viz-map-px", type=int, default=512, metavar="PX",
+                   help="longest side of a logged map image in pixels; larger maps are max-pooled (512)")
+
+
+def _simulate_parser(sub) -> None:
     s = sub.add_parser("simulate", help="make a log with ground truth: walls, a looping path, laser, drifting odometry")
     s.add_argument("--out", required=True, metavar="DIR")
     s.add_argument("--seed", type=int, default=0)
@@ -326,7 +328,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--exact-odometry", action="store_true", help="odometry equal to the ground truth")
     s.add_argument("--gzip", action="store_true", help="write the log gzipped")
     s.set_defaults(func=cmd_simulate)
-    return p
 
 
 def _unknown_options(parser, args, extras) -> str:

@@ -36,44 +36,53 @@ def _p(default, group: str, help: str):
 
 @dataclass(frozen=True)
 class Config:
+    # ---- the filter
     particles: int = _p(30, FILTER, 'number of particles')
     seed: int = _p(0, FILTER, "seed of the run's one random generator: a run is reproducible")
+    odometry: str = _p("wheel", ODOMETRY,
+                       "'wheel' (the log's), 'kiss-icp', 'fused' (kiss-icp seeded by wheel), 'none'")
+    # ---- the map
     delta: float = _p(0.05, MAP, 'cell size (m)')
     maxRange: float | None = _p(None, MAP, 'readings at or above are no-returns (m; from the log when not set)')
     maxUrange: float | None = _p(None, MAP, 'rays are cut here (m; from the log when not set)')
+    lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
+    lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
+    # ---- the scan score
     sigma: float = _p(0.05, MATCHING, "the climb's score exp(-d^2 / (2 sigma^2)), annealed (m)")
+    lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
     kernelSize: int = _p(1, MATCHING, "cells searched around each beam's end point")
+    lskip: int = _p(0, MATCHING, 'one beam in lskip + 1 used for matching')
+    # ---- the hill climb
     lstep: float = _p(0.05, MATCHING, "the climb's first linear step (m)")
     astep: float = _p(0.05, MATCHING, "the climb's first angular step (rad)")
     iterations: int = _p(5, MATCHING, "the climb's step halvings")
-    lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
-    ogain: float = _p(3.0, PROPOSAL, 'weights tempered: exp((w - max w) / (ogain * 30))')
-    lskip: int = _p(0, MATCHING, 'one beam in lskip + 1 used for matching')
+    # ---- the motion model
     srr: float = _p(0.1, MOTION, 'translation error from translation (m/m)')
     srt: float = _p(0.2, MOTION, 'rotation error from translation (rad/m)')
     str: float = _p(0.1, MOTION, 'translation error from rotation (m/rad)')
     stt: float = _p(0.2, MOTION, 'rotation error from rotation (rad/rad)')
+    # ---- update gating
     linearUpdate: float = _p(1.0, MOTION, 'a scan is an update after this much travel (m)')
     angularUpdate: float = _p(0.5, MOTION, '... or this much turn (rad)')
     temporalUpdate: float = _p(-1.0, MOTION, '... or this much time (s; < 0: never by time)')
+    # ---- proposal and resampling
+    ogain: float = _p(3.0, PROPOSAL, 'weights tempered: exp((w - max w) / (ogain * 30))')
     resampleThreshold: float = _p(0.5, PROPOSAL, 'resample when Neff < this x particles')
     minimumScore: float = _p(0.0, PROPOSAL, 'a match scoring at most this falls back to the motion sample')
     llsamplerange: float = _p(0.01, PROPOSAL, "the proposal's grid round the mode: half width in x and y (m)")
     lasamplerange: float = _p(0.005, PROPOSAL, '... half width in angle (rad)')
-    lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
-    lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
+    # ---- input
     odomLag: float | None = _p(None, INPUT,
                                'the scan at t takes the odometry at t + odomLag (s; measured from the log when not set)')
-    refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
-    loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
-    odometry: str = _p("wheel", ODOMETRY,
-                       "'wheel' (the log's), 'kiss-icp', 'fused' (kiss-icp seeded by wheel), 'none'")
     scanTopic: str = _p("", INPUT, "bags: the LaserScan topic ('' = the bag's only one)")
     odomTopic: str = _p("", INPUT, "bags: the Odometry topic ('' = the bag's only one, else /tf)")
     baseFrame: str = _p("", INPUT,
                         "bags: the robot frame ('' = the Odometry child frame, else base_footprint / base_link)")
     laserPose: str = _p("", INPUT,
                         "bags: 'x,y,theta' of the laser in baseFrame where /tf_static lacks it (m, m, rad)")
+    # ---- after the filter
+    refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
+    loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
 
     # ---- fixed choices: named here, not keys. Each was a switch or a tuning that the measurements across the
     # logs and the simulator's worlds left at one value (docs/design.md says why, one paragraph each) ----------

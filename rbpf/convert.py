@@ -26,22 +26,40 @@ def _mount_of(scans_mounts):
     return m, spread
 
 
+def _typestore(version: int):
+    """rosbags' message types of ROS 1 (noetic) or ROS 2 (humble), with tf2's TFMessage."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
+    if "tf2_msgs/msg/TFMessage" not in ts.types:          # the ROS 1 store lacks it
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    return ts
+
+
+def _writer(path, ros1: bool, storage: str):
+    """A rosbags writer of a ROS 1 .bag or a ROS 2 bag folder (sqlite3 or mcap storage)."""
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        return Writer(path)
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
+    return Writer(path, version=9, storage_plugin=plugin)
+
+
 def write_bag(scans, path, *, version: int = 2, storage: str = "sqlite3", max_range: float,
               frames=("odom", "base_link", "laser"), topics=("/scan", "/odom")) -> dict:
     """Write ``scans`` (a list of Scan) as a ROS bag; returns what was written."""
-    from rosbags.typesys import Stores, get_typestore
-
     if not scans:
         raise InputError("nothing to convert: the log has no scans")
     odom_frame, base_frame, laser_frame = frames
     scan_topic, odom_topic = topics
     if os.path.exists(path):
         raise OutputError(f"{path}: exists already; a bag is never overwritten")
-    ts = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
-    if "tf2_msgs/msg/TFMessage" not in ts.types:          # the ROS 1 store lacks it
-        from rosbags.typesys import get_types_from_msg
-
-        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    ts = _typestore(version)
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     Vec3, Quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
@@ -65,17 +83,8 @@ def write_bag(scans, path, *, version: int = 2, storage: str = "sqlite3", max_ra
     cov = np.zeros(36, dtype=np.float64)
     zero = Vec3(x=0.0, y=0.0, z=0.0)
 
-    if ros1:
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
-        writer = Writer(path, version=9, storage_plugin=plugin)
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
-    with writer:
+    with _writer(path, ros1, storage) as writer:
         c_scan = writer.add_connection(scan_topic, LaserScan.__msgtype__, typestore=ts)
         c_odom = writer.add_connection(odom_topic, Odometry.__msgtype__, typestore=ts)
         c_tf = writer.add_connection("/tf", TFMessage.__msgtype__, typestore=ts)

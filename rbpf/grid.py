@@ -15,6 +15,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rbpf.pages import page_release
 from rbpf.raycast import ray_cells
 from scanmatch.tiles import HITS, MX, MY, NCH, STATE, VISITS, empty_log_odds, empty_pool, state_of, tile_of
 
@@ -410,35 +411,12 @@ def _move_rows(src: np.ndarray, dst: np.ndarray, chunk_bytes: int = 32 << 20) ->
     n = src.shape[0]
     row = src[0].nbytes if n else 1
     step = max(1, chunk_bytes // row)
-    release = _page_release()
+    release = page_release()
     for a in range(0, n, step):
         b = min(n, a + step)
         dst[a:b] = src[a:b]
         if release is not None:
             release(src[a:b])
-
-
-def _page_release():
-    """A function that gives the whole pages of a C-contiguous array's memory back to the system
-    (madvise(MADV_DONTNEED) on Linux; later reads see zeros), or None where that is not available."""
-    import mmap as _mmap
-
-    from rbpf.pages import madvise_function
-
-    madvise = madvise_function()
-    if madvise is None:
-        return None
-    page = _mmap.PAGESIZE
-
-    def release(a: np.ndarray) -> None:
-        start = a.ctypes.data
-        end = start + a.nbytes
-        lo = -(-start // page) * page
-        hi = (end // page) * page
-        if hi > lo:
-            madvise(lo, hi - lo, 4)   # MADV_DONTNEED
-
-    return release
 
 
 @njit(cache=True)

@@ -83,3 +83,24 @@ class CompilerPages:
             return False
         self.released += 1
         return True
+
+
+def page_release():
+    """A function that gives the whole pages of a C-contiguous array's memory back to the system
+    (madvise(MADV_DONTNEED) on Linux; later reads see zeros), or None where that is not available."""
+    import mmap as _mmap
+
+    madvise = madvise_function()
+    if madvise is None:
+        return None
+    page = _mmap.PAGESIZE
+
+    def release(a) -> None:
+        start = a.ctypes.data
+        end = start + a.nbytes
+        lo = -(-start // page) * page
+        hi = (end // page) * page
+        if hi > lo:
+            madvise(lo, hi - lo, 4)   # MADV_DONTNEED
+
+    return release

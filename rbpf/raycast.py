@@ -5,6 +5,16 @@ import math
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _crossings(d, c0, c):
+    """Along one axis of a segment from c0 (in cell c) with extent d: the segment fraction between two cell
+    borders, and the fraction to the first border (inf, inf when the segment does not move on the axis)."""
+    if d == 0.0:
+        return math.inf, math.inf
+    step = abs(1.0 / d)
+    return step, ((c + 1 - c0) if d > 0 else (c0 - c)) * step
+
+
 @njit(cache=True)
 def ray_cells(u0, v0, u1, v1, bi, bj):
     """Cells crossed by the segment (u0, v0) -> (u1, v1), coordinates in cell units (cell i covers [i, i+1)).
@@ -22,18 +32,8 @@ def ray_cells(u0, v0, u1, v1, bi, bj):
     sj = 1 if je >= j else -1
     ni = abs(ie - i)
     nj = abs(je - j)
-    if du != 0.0:
-        tdx = abs(1.0 / du)
-        tmx = ((i + 1 - u0) if du > 0 else (u0 - i)) * tdx
-    else:
-        tdx = math.inf
-        tmx = math.inf
-    if dv != 0.0:
-        tdy = abs(1.0 / dv)
-        tmy = ((j + 1 - v0) if dv > 0 else (v0 - j)) * tdy
-    else:
-        tdy = math.inf
-        tmy = math.inf
+    tdx, tmx = _crossings(du, u0, i)
+    tdy, tmy = _crossings(dv, v0, j)
     bi[0] = i
     bj[0] = j
     n = 1

@@ -150,12 +150,8 @@ def _path(cfg: SimConfig):
     return np.array(poses)
 
 
-def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> dict:
-    rng = np.random.default_rng(cfg.seed)
-    os.makedirs(out_dir, exist_ok=True)
-    segs = world_segments(cfg.offset, cfg.world)
-    truth = _path(cfg)
-    # odometry: integrate the true increments with drift and noise
+def _odometry(cfg: SimConfig, truth, rng):
+    """The odometry: the true increments integrated with drift and noise, shifted in time by odom_lag."""
     odom = np.empty_like(truth)
     odom[0] = truth[0]
     for k in range(1, len(truth)):
@@ -168,10 +164,33 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             d[2] = (d[2] * cfg.rot_scale + cfg.rot_bias * trans
                     + rng.normal(0, cfg.rot_sigma * math.sqrt(abs(d[2]) + 1e-12) * 0.3 + 0.002 * trans))
         odom[k] = compose(odom[k - 1], d)
-    dt = 1.0 / cfg.odom_hz
     if cfg.odom_lag:
-        shift = int(round(-cfg.odom_lag / dt))
+        shift = int(round(-cfg.odom_lag / (1.0 / cfg.odom_hz)))
         odom = odom[np.clip(np.arange(len(odom)) + shift, 0, len(odom) - 1)]
+    return odom
+
+
+def _write_relations(out_dir, rng, stamps, gt):
+    """relations.txt: every scan with the one 5 scans on (every third), and random pairs; the pairs."""
+    m = len(stamps)
+    pairs = [(i, i + 5) for i in range(0, m - 5, 3)]
+    for _ in range(max(50, m // 4)):
+        i, j = sorted(rng.choice(m, 2, replace=False))
+        pairs.append((int(i), int(j)))
+    with open(os.path.join(out_dir, "relations.txt"), "w") as f:
+        for i, j in pairs:
+            d = relative(gt[i], gt[j])
+            f.write(f"{stamps[i]} {stamps[j]} {d[0]:.6f} {d[1]:.6f} 0.000000 0.000000 0.000000 {d[2]:.6f}\n")
+    return pairs
+
+
+def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> dict:
+    rng = np.random.default_rng(cfg.seed)
+    os.makedirs(out_dir, exist_ok=True)
+    segs = world_segments(cfg.offset, cfg.world)
+    truth = _path(cfg)
+    odom = _odometry(cfg, truth, rng)
+    dt = 1.0 / cfg.odom_hz
     every = int(round(cfg.odom_hz / cfg.scan_hz))
     n = cfg.beams
     fov = math.radians(cfg.fov_deg)
@@ -223,16 +242,8 @@ def simulate(out_dir, cfg: SimConfig = SimConfig(), gzip_log: bool = False) -> d
             gt_lines.append(f"{ts} {truth[k,0]:.6f} {truth[k,1]:.6f} {truth[k,2]:.6f}\n")
     with open(os.path.join(out_dir, "ground_truth.txt"), "w") as f:
         f.writelines(gt_lines)
-    gt = np.array(gt_poses)
     m = len(stamps)
-    pairs = [(i, i + 5) for i in range(0, m - 5, 3)]
-    for _ in range(max(50, m // 4)):
-        i, j = sorted(rng.choice(m, 2, replace=False))
-        pairs.append((int(i), int(j)))
-    with open(os.path.join(out_dir, "relations.txt"), "w") as f:
-        for i, j in pairs:
-            d = relative(gt[i], gt[j])
-            f.write(f"{stamps[i]} {stamps[j]} {d[0]:.6f} {d[1]:.6f} 0.000000 0.000000 0.000000 {d[2]:.6f}\n")
+    pairs = _write_relations(out_dir, rng, stamps, np.array(gt_poses))
     np.savetxt(os.path.join(out_dir, "walls.txt"), segs, fmt="%.4f")
     _write_truth_map(out_dir, segs, cfg.delta)
     np.save(os.path.join(out_dir, "observed_walls.npy"), np.array(sorted(observed), dtype=np.int64))

@@ -96,6 +96,29 @@ def _point_cells(px, py, c, s, x, y, x0, y0, res, ci, cj):
 
 
 @njit(cache=True)
+def _top_candidates(level, step, nb, wc, cis, cjs):
+    """The coarsest level's blocks (``step`` cells a side, nb x nb of them from -wc) at every angle of the
+    points' cells ``cis``, ``cjs``: (bounds, angle, di, dj), a row a block."""
+    m = cis.shape[0] * nb * nb
+    sc = np.empty(m)
+    ca = np.empty(m, dtype=np.int64)
+    cdi = np.empty(m, dtype=np.int64)
+    cdj = np.empty(m, dtype=np.int64)
+    q = 0
+    for a in range(cis.shape[0]):
+        for bi in range(nb):
+            for bj in range(nb):
+                di = -wc + bi * step
+                dj = -wc + bj * step
+                sc[q] = _block_score(level, step, cis[a], cjs[a], di, dj)
+                ca[q] = a
+                cdi[q] = di
+                cdj[q] = dj
+                q += 1
+    return sc, ca, cdi, cdj
+
+
+@njit(cache=True)
 def branch_and_bound(levels, geo, pts, guess, window, min_score):
     """The best pose of points ``pts`` (2, P) (their frame) in the map of ``levels`` within ``window``
     (half-widths: cells of translation, angle steps; angle step; the coarsest level used) of ``guess``
@@ -124,21 +147,7 @@ def branch_and_bound(levels, geo, pts, guess, window, min_score):
     st_s = np.empty(cap)
     # the top level's candidates, pushed worst first so the best is popped first
     m = nangles * nb * nb
-    sc = np.empty(m)
-    ca = np.empty(m, dtype=np.int64)
-    cdi = np.empty(m, dtype=np.int64)
-    cdj = np.empty(m, dtype=np.int64)
-    q = 0
-    for a in range(nangles):
-        for bi in range(nb):
-            for bj in range(nb):
-                di = -wc + bi * step
-                dj = -wc + bj * step
-                sc[q] = _block_score(levels[top], step, cis[a], cjs[a], di, dj)
-                ca[q] = a
-                cdi[q] = di
-                cdj[q] = dj
-                q += 1
+    sc, ca, cdi, cdj = _top_candidates(levels[top], step, nb, wc, cis, cjs)
     order = np.argsort(sc)
     sp = 0
     for r in range(m):

@@ -109,6 +109,47 @@ def fit_mode(grid, x, y, th, beams, kernel, sigma, iterations, patches):
 ANNEAL = 3.0   # the score's sigma is at least ANNEAL x the current linear step
 
 
+@njit(cache=True, inline="always")
+def _candidates(cx, cy, ct, ld, ad, back, cand, moves):
+    """The climb's moves from (cx, cy, ct): +-ld in x and y, +-ad in angle (moves 0..5, move m ^ 1 the reverse
+    of m), all but ``back``, into ``cand`` (poses) and ``moves`` (their numbers); returns how many."""
+    nc = 0
+    for move in range(6):
+        if move == back:
+            continue
+        px, py, pt = cx, cy, ct
+        if move == 0:
+            px += ld
+        elif move == 1:
+            px -= ld
+        elif move == 2:
+            py -= ld
+        elif move == 3:
+            py += ld
+        elif move == 4:
+            pt += ad
+        else:
+            pt -= ad
+        cand[nc, 0] = px
+        cand[nc, 1] = py
+        cand[nc, 2] = pt
+        moves[nc] = move
+        nc += 1
+    return nc
+
+
+@njit(cache=True, inline="always")
+def _best(got, nc, cur):
+    """The candidate scoring highest above ``cur`` (the first of equals), or
+    -1 when none beats it."""
+    best = -1
+    for q in range(nc):
+        if got[q] > cur:
+            cur = got[q]
+            best = q
+    return best
+
+
 @njit(cache=True)
 def hill_climb(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik, climb, patches):
     """Greedy search over the six moves (+-x, +-y, +-theta; world axes) from (x, y, th): move while a move
@@ -118,19 +159,14 @@ def hill_climb(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik, climb, pa
     rounds see a basin as wide as GMapping's (its flat score) and the last ones the sharp peak. While it is
     smoothed, one beam in ``coarse`` is enough to find the way (the wide score varies slowly from beam to
     beam); the rounds at the sharp peak use every beam. From the first of those rounds on, each beam's cells
-    are read once into its patch (``patches``: one slot of
-    :func:`scanmatch.score.patch_workspace`, with room for every beam; a slot with room for fewer reads the
-    map each time) and scored from there, with the same result.
+    are read once into its patch (``patches``: a slot of :func:`scanmatch.score.patch_workspace` with room
+    for every beam; one with room for fewer reads the map) and scored from there, with the same result.
 
-    ``climb`` (:data:`Climb`) gives the steps, halvings and beams. With ``fit`` > 0, the rounds after the first
-    ``fit_from`` halvings are replaced by :func:`fit_mode` (at most
-    ``fit`` passes; at sigma, however far the score's smoothing has got). Returns (x, y, th, score at sigma,
-    evaluations), a fit's pass counting as one.
-    """
-    lstep, astep, iterations, coarse, fit, fit_from = climb
+    ``climb`` (:data:`Climb`): steps, halvings, beams. With ``fit`` > 0, the rounds after the first ``fit_from``
+    halvings are replaced by :func:`fit_mode` (at most ``fit`` passes, at sigma). Returns (x, y, th, score at
+    sigma, evaluations), a fit's pass counting as one."""
+    ld, ad, iterations, coarse, fit, fit_from = climb
     mount, bx, by, fx, fy = beams
-    ld = lstep
-    ad = astep
     s_eff = max(sigma, ANNEAL * ld)
     if fit > 0 and fit_from <= 0:
         return fit_mode(grid, x, y, th, beams, kernel, sigma, fit, patches)
@@ -154,46 +190,18 @@ def hill_climb(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik, climb, pa
     got = np.empty(6)
     work = np.empty((6, 4))
     while True:
-        nc = 0
-        for move in range(6):
-            if move == back:
-                continue
-            px, py, pt = cx, cy, ct
-            if move == 0:
-                px += ld
-            elif move == 1:
-                px -= ld
-            elif move == 2:
-                py -= ld
-            elif move == 3:
-                py += ld
-            elif move == 4:
-                pt += ad
-            else:
-                pt -= ad
-            cand[nc, 0] = px
-            cand[nc, 1] = py
-            cand[nc, 2] = pt
-            moves[nc] = move
-            nc += 1
+        nc = _candidates(cx, cy, ct, ld, ad, back, cand, moves)
         if patched:
             scores_patched(grid, cand, nc, beams, kernel, s_eff, patches, work, got)
         else:
             for q in range(nc):
                 got[q] = score_pose(grid, cand[q, 0], cand[q, 1], cand[q, 2], used, kernel, s_eff, lsigma, null_lik)[0]
         evals += nc
-        improved = False
-        nx, ny, nt = cx, cy, ct
-        taken = -1
-        for q in range(nc):
-            if got[q] > cur:
-                cur = got[q]
-                nx, ny, nt = cand[q, 0], cand[q, 1], cand[q, 2]
-                improved = True
-                taken = moves[q]
-        if improved:
-            cx, cy, ct = nx, ny, nt
-            back = taken ^ 1
+        q = _best(got, nc, cur)
+        if q >= 0:
+            cur = got[q]
+            cx, cy, ct = cand[q, 0], cand[q, 1], cand[q, 2]
+            back = moves[q] ^ 1
             continue
         back = -1
         if refinement >= iterations:
@@ -213,9 +221,7 @@ def hill_climb(grid, x, y, th, beams, kernel, sigma, lsigma, null_lik, climb, pa
                     read_patches(grid, cx, cy, ct, beams, patches)
                     patched = True
             if patched:
-                cand[0, 0] = cx
-                cand[0, 1] = cy
-                cand[0, 2] = ct
+                cand[0, 0], cand[0, 1], cand[0, 2] = cx, cy, ct
                 scores_patched(grid, cand, 1, beams, kernel, s_eff, patches, work, got)
                 cur = got[0]
             else:

@@ -62,6 +62,15 @@ def end_cell(lx, ly, cl, sl, bx, by, fx, fy, inv):
 
 
 @njit(cache=True, inline="always")
+def _closer(ex, ey, mx, my, best, bmx, bmy):
+    """(d^2, mx, my) of the point (mx, my) if it is nearer to (ex, ey) than ``best`` (squared), else as given."""
+    d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
+    if d2 < best:
+        return d2, mx, my
+    return best, bmx, bmy
+
+
+@njit(cache=True, inline="always")
 def _window_in_tile(cells, st, t, a0, c0, w, kernel, res, cx):
     """nearest for a window (and its back cells) inside tile t, its first cell (a0, c0) in the tile: states
     ``st[t, row, column]``, mean hit offsets ``cells[t, row, column, cx]`` and ``cx + 1`` (the pool and MX, or a
@@ -76,11 +85,7 @@ def _window_in_tile(cells, st, t, a0, c0, w, kernel, res, cx):
             if st[t, c, a] != 2 or st[t, c + dj, a + di] != 0:
                 continue
             mx, my = mean_xy(ie - kernel + xx, je - kernel + yy, cells[t, c, a, cx], cells[t, c, a, cx + 1], res)
-            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-            if d2 < best:
-                best = d2
-                bmx = mx
-                bmy = my
+            best, bmx, bmy = _closer(ex, ey, mx, my, best, bmx, bmy)
     return best, bmx, bmy
 
 
@@ -230,11 +235,7 @@ def nearest(grid, m, w, kernel):
             if t2 >= 0 and st[t2, j2 & m, i2 & m] != 0:
                 continue
             mx, my = mean_xy(i, j, pool[t, j & m, i & m, MX], pool[t, j & m, i & m, MY], res)
-            d2 = (ex - mx) * (ex - mx) + (ey - my) * (ey - my)
-            if d2 < best:
-                best = d2
-                bmx = mx
-                bmy = my
+            best, bmx, bmy = _closer(ex, ey, mx, my, best, bmx, bmy)
     return best, bmx, bmy
 
 

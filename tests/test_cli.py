@@ -105,8 +105,8 @@ def test_a_mistyped_option_names_the_nearest(capsys):
     assert main(["run", "--partcles", "3"]) == 2
     err = capsys.readouterr().err
     assert "--partcles" in err and "did you mean --particles?" in err
-    assert main(["map", "--out", "x", "--resolutoin", "0.1"]) == 2
-    assert "did you mean --resolution?" in capsys.readouterr().err
+    assert main(["map", "--out", "x", "--detla", "0.1"]) == 2
+    assert "did you mean --delta?" in capsys.readouterr().err
 
 
 def test_run_help_gives_every_parameter_a_meaning_and_default():

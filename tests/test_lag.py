@@ -1,7 +1,6 @@
 """The odometry's time offset: the stream that applies it against plain interpolation, the estimate on
 synthetic turns and on simulated logs whose odometry runs ahead of the laser."""
 
-import dataclasses
 import math
 
 import numpy as np

@@ -165,8 +165,8 @@ def test_ambiguous_scan_topic_lists_them(tmp_path, capsys):
     _handmade_bag(tmp_path / "b", two_scan_topics=True)
     assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
-    assert "/scan, /scan_rear" in err and "--scan-topic" in err and "Traceback" not in err
-    assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m"), "--scan-topic", "/scan"]) == 0
+    assert "/scan, /scan_rear" in err and "--scanTopic" in err and "Traceback" not in err
+    assert main(["map", str(tmp_path / "b"), "--out", str(tmp_path / "m"), "--scanTopic", "/scan"]) == 0
 
 
 def test_wrong_topic_and_missing_bag(tmp_path, capsys):

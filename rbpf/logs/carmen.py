@@ -48,6 +48,7 @@ LASER_TYPES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
 
 
 @dataclass
+
 class ReadStats:
     """What a read saw: message counts, skipped lines by reason, odometry sources."""
 
@@ -127,6 +128,20 @@ def _finite_pose(vals, what):
     if not np.all(np.isfinite(vals)):
         raise _Bad(f"{what} is not finite", "non-finite pose")
     return vals
+
+
+def _add_odom(tok, odom_t, odom_p) -> float:
+    """An ODOM line's pose and velocity, inserted in time order into ``odom_t`` / ``odom_p``; its time."""
+    if len(tok) != 10:
+        raise _Bad(f"ODOM: needs 10 fields, found {len(tok)}", "truncated line" if len(tok) < 10 else "extra fields")
+    v = _floats([tok[1], tok[2], tok[3], tok[7], tok[4]], "ODOM field")
+    _finite_pose(v[:3], "ODOM pose")
+    tv = float(v[4]) if math.isfinite(v[4]) else 0.0
+    t = float(v[3])
+    i = bisect.bisect_right(odom_t, t) if odom_t and t < odom_t[-1] else len(odom_t)
+    odom_t.insert(i, t)
+    odom_p.insert(i, (v[0], v[1], v[2], tv))
+    return t
 
 
 class CarmenReader:
@@ -230,7 +245,7 @@ class CarmenReader:
             ranges = _floats(tok[9:9 + n], f"{kind} range reading")
             p0 = 10 + n + m
             poses = _finite_pose(_floats(tok[p0:p0 + 6], f"{kind} pose"), f"{kind} pose")
-            start, _fov, res, max_range = head[0], head[1], head[2], head[3]
+            start, res, max_range = head[0], head[2], head[3]   # head[1], the field of view, follows from them
             if not (math.isfinite(start) and math.isfinite(res) and res != 0.0):
                 raise _Bad(f"{kind}: start angle / resolution not usable", "bad angles")
             stamp_str = tok[-3]
@@ -291,18 +306,9 @@ class CarmenReader:
             return Scan(stamp, stamp_str, ranges, angles, mount, odom, max_range, lineno)
 
         for lineno, raw in self._lines():
-            try:
-                text = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                self._bad(lineno, "bytes that are not UTF-8", "not UTF-8")
+            tok = self._tokens(lineno, raw)
+            if not tok:
                 continue
-            text = text.strip()
-            if not text:
-                continue
-            if text[0] == "#":
-                st.comments += 1
-                continue
-            tok = text.split()
             kind = tok[0]
             try:
                 if kind in LASER_TYPES:
@@ -312,22 +318,8 @@ class CarmenReader:
                     seq += 1
                     newest = max(newest, stamp)
                 elif kind == "ODOM":
-                    if len(tok) != 10:
-                        raise _Bad(f"ODOM: needs 10 fields, found {len(tok)}",
-                                   "truncated line" if len(tok) < 10 else "extra fields")
-                    v = _floats([tok[1], tok[2], tok[3], tok[7], tok[4]], "ODOM field")
-                    _finite_pose(v[:3], "ODOM pose")
-                    tv = float(v[4]) if math.isfinite(v[4]) else 0.0
+                    newest = max(newest, _add_odom(tok, odom_t, odom_p))
                     st.messages[kind] += 1
-                    t = float(v[3])
-                    if odom_t and t < odom_t[-1]:
-                        i = bisect.bisect_right(odom_t, t)
-                        odom_t.insert(i, t)
-                        odom_p.insert(i, (v[0], v[1], v[2], tv))
-                    else:
-                        odom_t.append(t)
-                        odom_p.append((v[0], v[1], v[2], tv))
-                    newest = max(newest, t)
                 elif kind == "PARAM":
                     if len(tok) < 3:
                         raise _Bad("PARAM: needs a name and a value", "truncated line")
@@ -350,6 +342,18 @@ class CarmenReader:
         if st.scans == 0:
             raise InputError(f"{self.path}: no laser messages (FLASER, RLASER, ROBOTLASER1, ROBOTLASER2) could be read"
                              + (f"; {st.skipped_summary()}" if st.skipped else ""))
+
+    def _tokens(self, lineno, raw):
+        """The fields of a line, or None for a blank line, a comment or bytes that are not UTF-8 (counted)."""
+        try:
+            text = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            self._bad(lineno, "bytes that are not UTF-8", "not UTF-8")
+            return None
+        if text and text[0] == "#":
+            self.stats.comments += 1
+            return None
+        return text.split() or None
 
     def _lines(self):
         """The file's lines; with skip_bad_lines a damaged compressed stream ends the read, counted."""

@@ -307,11 +307,11 @@ class BagReader:
             reader.close()
 
     def _scans(self, reader):
-        scan_topic = self._choose(reader, SCAN_TYPE, self.scan_topic, "LaserScan", "--scan-topic")
+        scan_topic = self._choose(reader, SCAN_TYPE, self.scan_topic, "LaserScan", "--scanTopic")
         if scan_topic is None:
             listing = ", ".join(sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections}))
             raise InputError(f"{self.path}: no sensor_msgs/LaserScan topic; the bag has: {listing or 'no topics'}")
-        odom_topic = self._choose(reader, ODOM_TYPE, self.odom_topic, "Odometry", "--odom-topic")
+        odom_topic = self._choose(reader, ODOM_TYPE, self.odom_topic, "Odometry", "--odomTopic")
         odo_t, odo_p, child_frames, static, dynamic = self._read_aux(reader, scan_topic, odom_topic)
         base = self.base_frame
         if base is None:
