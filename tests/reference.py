@@ -173,3 +173,49 @@ def smooth_score_ref(level0, x0, y0, res, pts, pose):
                 if 0 <= ii < h and 0 <= jj < w:
                     total += float(level0[ii, jj]) * wi * wj
     return total / (255.0 * len(pts))
+
+
+def propose_ref(cells, res, prev, moved, mode, score, offsets, gauss, inc, log_density, beams, tuning):
+    """One particle's improved proposal, written out: (new pose, log-weight increment, matched).
+
+    ``log_density(p, q)``: the motion model's log density of pose q from pose p (tested on its own);
+    ``beams`` = (mount, bx, by, fx, fy); ``tuning`` = (min_score, gate, kernel, sigma, lsigma, occ_thr,
+    null_lik). A match is used when its score beats min_score and its mode is within ``gate`` motion sigmas
+    (log density above -gate^2 / 2); then every pose of the grid mode + offsets[j] is weighted by the scan's
+    likelihood with each beam paired as at the mode, times the motion density; the weighted mean and
+    covariance give a Gaussian, sampled with the standard normals ``gauss``; the weight grows by the log of
+    the grid's mean weight. Otherwise the motion sample ``moved`` stays, weighted by its likelihood."""
+    import numpy as np
+
+    mount, bx, by, fx, fy = beams
+    min_score, gate, kernel, sigma, lsigma, occ_thr, null_lik = tuning
+    good = score > min_score and (gate <= 0 or log_density(prev, mode) > -0.5 * gate * gate)
+    if not good:
+        ll = score_ref(cells, res, moved, mount, bx, by, fx, fy, kernel, occ_thr, sigma, lsigma, null_lik)[1]
+        return np.array(moved, dtype=float), ll, False
+    pairs = matches_ref(cells, res, mode, mount, bx, by, fx, fy, kernel, occ_thr)
+    a = []
+    for o in offsets:
+        q = (mode[0] + o[0], mode[1] + o[1], mode[2] + o[2])
+        lx = q[0] + math.cos(q[2]) * mount[0] - math.sin(q[2]) * mount[1]
+        ly = q[1] + math.sin(q[2]) * mount[0] + math.cos(q[2]) * mount[1]
+        lt = q[2] + mount[2]
+        ll = 0.0
+        for b, m in enumerate(pairs):
+            if m is None:
+                ll += null_lik / lsigma
+                continue
+            ex = lx + math.cos(lt) * bx[b] - math.sin(lt) * by[b]
+            ey = ly + math.sin(lt) * bx[b] + math.cos(lt) * by[b]
+            ll += -((ex - m[2]) ** 2 + (ey - m[3]) ** 2) / lsigma
+        a.append(ll + log_density(prev, q))
+    a = np.array(a)
+    w = np.exp(a - a.max())
+    offs = np.asarray(offsets, dtype=float)
+    mu = (w[:, None] * offs).sum(axis=0) / w.sum()
+    d = offs - mu
+    cov = (w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(axis=0) / w.sum() + 1e-12 * np.eye(3)
+    z = np.linalg.cholesky(cov) @ np.asarray(gauss, dtype=float)
+    new = np.array(mode, dtype=float) + mu + z
+    new[2] = (new[2] + math.pi) % (2 * math.pi) - math.pi
+    return new, a.max() + math.log(w.sum() / len(offsets)), True

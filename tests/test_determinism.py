@@ -7,6 +7,7 @@ import sys
 import numpy as np
 
 from conftest import shared_log
+from helpers import StopAt
 
 
 def _run(log, out, threads, extra=()):
@@ -48,13 +49,12 @@ def test_resume_equals_uninterrupted_intel_prefix(tmp_path):
     from rbpf.cli import main
     from rbpf.config import Config
     from rbpf.pipeline import RunJob
-    from test_filter import _StopAt
 
     head = _intel_head(tmp_path)
     cfg = Config(particles=10, linearUpdate=0.5, angularUpdate=0.5, seed=2)
     full, part = tmp_path / "full", tmp_path / "part"
     RunJob(str(head), full, cfg, progress=False).run()
-    RunJob(str(head), part, cfg, progress=False, stop=_StopAt(700), checkpoint_every=25).run()
+    RunJob(str(head), part, cfg, progress=False, stop=StopAt(700), checkpoint_every=25).run()
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
 
@@ -63,12 +63,11 @@ def test_resume_equals_uninterrupted_sample(tmp_path):
     from rbpf.cli import main
     from rbpf.config import Config
     from rbpf.pipeline import RunJob
-    from test_filter import _StopAt
 
     cfg = Config(particles=10, seed=4)
     full, part = tmp_path / "full", tmp_path / "part"
     RunJob(None, full, cfg, progress=False).run()
-    RunJob(None, part, cfg, progress=False, stop=_StopAt(150), checkpoint_every=10).run()
+    RunJob(None, part, cfg, progress=False, stop=StopAt(150), checkpoint_every=10).run()
     assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
     _same(part, full)

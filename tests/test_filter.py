@@ -7,6 +7,7 @@ import pytest
 from rbpf.cli import main
 from rbpf.accuracy import evaluate, evaluate_files, read_relations
 from rbpf.logs import open_log
+from helpers import StopAt
 
 
 def _odometry_error(sim_dir):
@@ -92,11 +93,17 @@ def test_sigterm_leaves_the_outputs_so_far(tmp_path):
     import sys
     import time
 
+    from rbpf.checkpoint import NAME
+
     out = tmp_path / "run"
-    # 300 particles on the sample: about two minutes of work, so the signal always lands mid-run
-    p = subprocess.Popen([sys.executable, "-m", "rbpf", "run", "--out", str(out), "--particles", "300"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8.0)   # past start-up and into the filter
+    # 300 particles on the sample: about a minute of work, so the signal always lands mid-run; the first
+    # checkpoint (after 5 updates) says the filter is running
+    p = subprocess.Popen([sys.executable, "-m", "rbpf", "run", "--out", str(out), "--particles", "300",
+                          "--checkpoint-every", "5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 600
+    while not (out / NAME).exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert p.poll() is None, "the run ended before its first checkpoint"
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 143, err
@@ -139,19 +146,20 @@ def test_depletion_is_reported(run_drift):
     m = json.loads((run_drift / "metrics.json").read_text())
     a = m["ancestors"]
     assert a["depth"] == 10 and 1 <= a["min"] <= a["mean"] <= 20
+    assert (m["depletion_warning"] is None) == (a["longest_run_of_one"] < 50)
 
 
-class _StopAt:
-    """A stop flag that trips at a given scan (as Ctrl-C would)."""
+def test_depletion_warning_names_the_run():
+    """All particles of one ancestor for DEPLETION_WARN updates in a row: a warning naming the run's length
+    and start; one update short of it, none."""
+    from rbpf.report import DEPLETION_WARN, ancestry
 
-    def __init__(self, at):
-        self.at, self.n, self.signal_name = at, 0, None
-
-    def __bool__(self):
-        self.n += 1
-        if self.n > self.at:
-            self.signal_name = "SIGINT"
-        return self.signal_name is not None
+    counts = [3] * 7 + [1] * DEPLETION_WARN + [2] * 5
+    summary, warning = ancestry(counts)
+    assert summary["longest_run_of_one"] == DEPLETION_WARN and summary["updates_with_one"] == DEPLETION_WARN
+    assert summary["min"] == 1 and summary["mean"] == pytest.approx(sum(counts) / len(counts))
+    assert f"for {DEPLETION_WARN} consecutive updates (from update 7)" in warning
+    assert ancestry([3] * 7 + [1] * (DEPLETION_WARN - 1) + [2] * 5)[1] is None
 
 
 def test_resume_equals_uninterrupted(sim_drift, tmp_path):
@@ -162,7 +170,7 @@ def test_resume_equals_uninterrupted(sim_drift, tmp_path):
     full = tmp_path / "full"
     RunJob(str(sim_drift / "sim.clf"), full, cfg, progress=False).run()
     part = tmp_path / "part"
-    m = RunJob(str(sim_drift / "sim.clf"), part, cfg, progress=False, stop=_StopAt(300),
+    m = RunJob(str(sim_drift / "sim.clf"), part, cfg, progress=False, stop=StopAt(300),
                checkpoint_every=7).run()
     assert m["interrupted"] == "SIGINT" and (part / "checkpoint.npz").exists()
     assert len((part / "trajectory.txt").read_text().splitlines()) == 300

@@ -9,7 +9,7 @@ from scipy.optimize import least_squares
 from reference import matches_ref
 from scanmatch.optimize import fit_mode, fit_pass, hill_climb
 from scanmatch.score import Beams, score_pose, used_beams
-from test_score import RES, _climb, _m, _map, _scan_at, _slot
+from helpers import RES, climb, dense_cells, grid0, map_of, scan_at, slot
 
 SIGMA = 0.05
 OCC_THR = 0.1   # GridSet's default, as the mapper keeps the cell states
@@ -20,8 +20,8 @@ TRUTH = np.array([6.0, 2.5, 0.1])
 
 def _scene():
     """The simulated map of WALLS and the beams of the scan taken at TRUTH."""
-    g, _ = _map(WALLS)
-    r, a = _scan_at(TRUTH)
+    g, _ = map_of(WALLS)
+    r, a = scan_at(TRUTH)
     return g, used_beams(r, a, 30.0, 29.0, 0, RES)
 
 
@@ -38,16 +38,15 @@ def test_fit_pass_gives_the_score_and_the_weighted_least_squares_motion():
     the pose returned minimises sum w |e - m|^2 over robot poses, with each beam's end point e, its nearest
     mean hit point m and weight w = exp(-d^2 / (2 sigma^2)) held as the reference finds them at the start
     (the minimum found numerically by scipy's least_squares)."""
-    from test_mapper import _dense_cells
 
     g, (bx, by, fx, fy) = _scene()
-    cells = _dense_cells(g)   # the map's cells read out one by one, as tests/test_score.py compares them
+    cells = dense_cells(g)   # the map's cells read out one by one, as tests/test_score.py compares them
     beams = Beams(MOUNT, bx, by, fx, fy)
     rng = np.random.default_rng(3)
     for _ in range(8):
         p = TRUTH + rng.normal(0, [0.02, 0.02, 0.01])
-        sc, nf, nx, ny, nt = fit_pass(_m(g), p[0], p[1], p[2], beams, 1, SIGMA, _slot(0), False)
-        assert sc == score_pose(_m(g), p[0], p[1], p[2], beams, 1, SIGMA, 0.075, -0.5)[0]
+        sc, nf, nx, ny, nt = fit_pass(grid0(g), p[0], p[1], p[2], beams, 1, SIGMA, slot(0), False)
+        assert sc == score_pose(grid0(g), p[0], p[1], p[2], beams, 1, SIGMA, 0.075, -0.5)[0]
         ms = matches_ref(cells, RES, p, MOUNT, bx, by, fx, fy, 1, OCC_THR)
         used = np.array([m is not None for m in ms])
         assert nf == used.sum() > 20
@@ -69,8 +68,8 @@ def test_fit_from_patches_equals_fit_from_the_map():
     rng = np.random.default_rng(5)
     for _ in range(10):
         s = TRUTH + rng.normal(0, [0.03, 0.03, 0.02])
-        args = (_m(g), s[0], s[1], s[2], Beams(MOUNT, bx, by, fx, fy), 1, SIGMA, 10)
-        assert fit_mode(*args, _slot(bx.size)) == fit_mode(*args, _slot(0))
+        args = (grid0(g), s[0], s[1], s[2], Beams(MOUNT, bx, by, fx, fy), 1, SIGMA, 10)
+        assert fit_mode(*args, slot(bx.size)) == fit_mode(*args, slot(0))
 
 
 def test_fit_never_lowers_the_score_and_returns_the_score_at_its_pose():
@@ -79,11 +78,11 @@ def test_fit_never_lowers_the_score_and_returns_the_score_at_its_pose():
     rng = np.random.default_rng(7)
     for _ in range(10):
         s = TRUTH + rng.normal(0, [0.03, 0.03, 0.02])
-        x, y, t, sc, passes = fit_mode(_m(g), s[0], s[1], s[2], beams, 1, SIGMA, 10, _slot(bx.size))
-        start = score_pose(_m(g), s[0], s[1], s[2], beams, 1, SIGMA, 0.075, -0.5)[0]
+        x, y, t, sc, passes = fit_mode(grid0(g), s[0], s[1], s[2], beams, 1, SIGMA, 10, slot(bx.size))
+        start = score_pose(grid0(g), s[0], s[1], s[2], beams, 1, SIGMA, 0.075, -0.5)[0]
         assert sc >= start
         assert 1 <= passes <= 11
-        assert sc == score_pose(_m(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
+        assert sc == score_pose(grid0(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
 
 
 @pytest.mark.parametrize("offset", [(0.12, -0.08, 0.04), (-0.15, 0.1, -0.05), (0.05, 0.15, 0.0)])
@@ -93,10 +92,10 @@ def test_climb_with_the_fit_recovers_a_known_offset_in_fewer_evaluations(offset)
     g, (bx, by, fx, fy) = _scene()
     start = TRUTH + offset
     beams = Beams(np.zeros(3), bx, by, fx, fy)
-    args = (_m(g), start[0], start[1], start[2], beams, 1, SIGMA, 0.075, -0.5)
-    x, y, t, s, evals = hill_climb(*args, _climb(0.05, 0.05, 5, 1, 10), _slot(bx.size))
+    args = (grid0(g), start[0], start[1], start[2], beams, 1, SIGMA, 0.075, -0.5)
+    x, y, t, s, evals = hill_climb(*args, climb(0.05, 0.05, 5, 1, 10), slot(bx.size))
     assert np.hypot(x - TRUTH[0], y - TRUTH[1]) < 0.02
     assert abs(t - TRUTH[2]) < 0.01
-    assert s == score_pose(_m(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
-    assert evals < hill_climb(*args, _climb(0.05, 0.05, 5, 1, 0), _slot(bx.size))[4]
+    assert s == score_pose(grid0(g), x, y, t, beams, 1, SIGMA, 0.075, -0.5)[0]
+    assert evals < hill_climb(*args, climb(0.05, 0.05, 5, 1, 0), slot(bx.size))[4]
 

@@ -9,26 +9,7 @@ from rbpf.occupancy import probability
 from reference import integrate_ref, logodds_update_ref
 from rbpf.grid import LO
 from scanmatch.tiles import HITS, MX, MY, QSCALE, STATE, VISITS, VISITS_MAX
-
-
-def _dense_cells(g, k=0):
-    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy] (the reference's order; sx,
-    sy: the mean hit offset times the hits, as the reference's sums; lo NaN for maps without log-odds)."""
-    out = {}
-    t = g.tile_size
-    for ty, tx in zip(*np.nonzero(g.tables[k] >= 0)):
-        tid = g.tables[k, ty, tx]
-        tile = g.pool[tid]
-        for a in range(t):
-            for b in range(t):
-                v = tile[a, b]
-                if v[VISITS] > 0:
-                    lo = float(g.lo[tid, a, b]) if g.log_odds else math.nan
-                    h = float(v[HITS])
-                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [
-                        lo, h, float(v[VISITS]), h * float(v[MX]) / QSCALE * g.resolution,
-                        h * float(v[MY]) / QSCALE * g.resolution]
-    return out
+from helpers import dense_cells
 
 
 def _mean_bound(hits, res):
@@ -58,7 +39,7 @@ def test_integrate_matches_reference(seed, ray_back):
         ranges[rng.random(nb) < 0.05] = -1.0
         integrate_scan(g, [0], pose[None], mount, ranges, angles, model, ray_back)
         integrate_ref(ref, pose, mount, ranges.astype(np.float64), angles, 0.1, model, ray_back)
-    got = _dense_cells(g)
+    got = dense_cells(g)
     assert set(got) == set(ref) and len(ref) > 50
     for c, v in ref.items():
         np.testing.assert_allclose(got[c][:3], v[:3], rtol=1e-5, atol=1e-5, err_msg=str(c))   # lo, hits, visits
@@ -182,7 +163,7 @@ def test_halved_counters_keep_the_ratio_of_the_unbounded_ones():
         for pose, ranges in scans:
             integrate_scan(g, [0], pose[None], np.zeros(3), ranges, angles, model)
             integrate_ref(ref, pose, np.zeros(3), ranges.astype(np.float64), angles, 0.1, model)
-    got = _dense_cells(g)
+    got = dense_cells(g)
     assert set(got) == set(ref)
     halved = 0
     for c, v in ref.items():

@@ -13,6 +13,7 @@ from rbpf.pipeline import RunJob
 from rbpf.prediction import ConstantVelocity
 
 from conftest import without_odometry
+from helpers import StopAt
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +41,12 @@ def test_filter_without_odometry_maps_the_loop(sim_drift, bare, capsys):
 
 
 def test_resume_without_odometry_equals_the_uninterrupted_run(bare, tmp_path):
-    from test_filter import _StopAt
 
     d, _ = bare
     cfg = Config(particles=5, odometry="none", seed=1)
     full, part = tmp_path / "full", tmp_path / "part"
     RunJob(str(d / "bare.clf"), full, cfg, progress=False).run()
-    RunJob(str(d / "bare.clf"), part, cfg, progress=False, stop=_StopAt(120), checkpoint_every=10).run()
+    RunJob(str(d / "bare.clf"), part, cfg, progress=False, stop=StopAt(120), checkpoint_every=10).run()
     assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()

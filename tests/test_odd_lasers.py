@@ -4,7 +4,7 @@ import pytest
 
 from rbpf.cli import main
 from rbpf.sim import SimConfig, simulate
-from test_sim_map import precision_recall
+from helpers import precision_recall
 
 CASES = {
     "4000 beams over 360 deg": dict(beams=4000, fov_deg=360.0),

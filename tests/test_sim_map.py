@@ -1,34 +1,8 @@
 import numpy as np
-from scipy.ndimage import binary_dilation
 
 from rbpf.cli import main
 from rbpf.outputs import read_map
-
-
-def wall_cells(walls, origin, res, shape):
-    gt = np.zeros(shape, dtype=bool)
-    i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
-    for x0, y0, x1, y1 in walls:
-        t = np.linspace(0, 1, int(np.hypot(x1 - x0, y1 - y0) / (res / 10)) + 2)
-        ii = np.floor((x0 + t * (x1 - x0)) / res).astype(int) - i0
-        jj = np.floor((y0 + t * (y1 - y0)) / res).astype(int) - j0
-        ok = (ii >= 0) & (jj >= 0) & (ii < shape[1]) & (jj < shape[0])
-        gt[jj[ok], ii[ok]] = True
-    return gt
-
-
-def precision_recall(map_yaml, sim_dir):
-    prob, origin, res = read_map(map_yaml)
-    occ = np.nan_to_num(prob, nan=0.0) > 0.65
-    gt = wall_cells(np.loadtxt(sim_dir / "walls.txt"), origin, res, occ.shape)
-    obs = np.load(sim_dir / "observed_walls.npy")
-    seen = np.zeros_like(occ)
-    i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
-    seen[obs[:, 1] - j0, obs[:, 0] - i0] = True
-    k = np.ones((3, 3), dtype=bool)          # one cell of tolerance
-    precision = (occ & binary_dilation(gt, k)).sum() / max(occ.sum(), 1)
-    recall = (seen & binary_dilation(occ, k)).sum() / max(seen.sum(), 1)
-    return precision, recall
+from helpers import precision_recall, wall_cells
 
 
 def test_exact_odometry_map_recovers_the_walls(sim_exact, tmp_path):

@@ -1,0 +1,116 @@
+"""Helpers the test modules share: scenes, a stop flag, map read-outs and wall metrics."""
+
+import math
+
+import numpy as np
+from scipy.ndimage import binary_dilation
+
+from rbpf.grid import GridSet
+from rbpf.mapper import SensorModel, integrate_scan
+from rbpf.outputs import read_map
+from rbpf.sim import raycast, world_segments
+from reference import integrate_ref
+from scanmatch.optimize import Climb
+from scanmatch.score import Patches, patch_workspace
+from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS
+
+
+# ---- a stop flag -------------------------------------------------------------------------------------
+class StopAt:
+    """A stop flag that trips at a given scan (as Ctrl-C would)."""
+
+    def __init__(self, at):
+        self.at, self.n, self.signal_name = at, 0, None
+
+    def __bool__(self):
+        self.n += 1
+        if self.n > self.at:
+            self.signal_name = "SIGINT"
+        return self.signal_name is not None
+
+
+# ---- map read-outs -----------------------------------------------------------------------------------
+def dense_cells(g, k=0):
+    """Every observed cell of map k as a dict (i, j) -> [lo, hits, visits, sx, sy] (the reference's order; sx,
+    sy: the mean hit offset times the hits, as the reference's sums; lo NaN for maps without log-odds)."""
+    out = {}
+    t = g.tile_size
+    for ty, tx in zip(*np.nonzero(g.tables[k] >= 0)):
+        tid = g.tables[k, ty, tx]
+        tile = g.pool[tid]
+        for a in range(t):
+            for b in range(t):
+                v = tile[a, b]
+                if v[VISITS] > 0:
+                    lo = float(g.lo[tid, a, b]) if g.log_odds else math.nan
+                    h = float(v[HITS])
+                    out[((tx + g.tox) * t + b, (ty + g.toy) * t + a)] = [
+                        lo, h, float(v[VISITS]), h * float(v[MX]) / QSCALE * g.resolution,
+                        h * float(v[MY]) / QSCALE * g.resolution]
+    return out
+
+
+# ---- walls against the simulator's ---------------------------------------------------------------------
+def wall_cells(walls, origin, res, shape):
+    gt = np.zeros(shape, dtype=bool)
+    i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
+    for x0, y0, x1, y1 in walls:
+        t = np.linspace(0, 1, int(np.hypot(x1 - x0, y1 - y0) / (res / 10)) + 2)
+        ii = np.floor((x0 + t * (x1 - x0)) / res).astype(int) - i0
+        jj = np.floor((y0 + t * (y1 - y0)) / res).astype(int) - j0
+        ok = (ii >= 0) & (jj >= 0) & (ii < shape[1]) & (jj < shape[0])
+        gt[jj[ok], ii[ok]] = True
+    return gt
+
+
+def precision_recall(map_yaml, sim_dir):
+    prob, origin, res = read_map(map_yaml)
+    occ = np.nan_to_num(prob, nan=0.0) > 0.65
+    gt = wall_cells(np.loadtxt(sim_dir / "walls.txt"), origin, res, occ.shape)
+    obs = np.load(sim_dir / "observed_walls.npy")
+    seen = np.zeros_like(occ)
+    i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
+    seen[obs[:, 1] - j0, obs[:, 0] - i0] = True
+    k = np.ones((3, 3), dtype=bool)          # one cell of tolerance
+    precision = (occ & binary_dilation(gt, k)).sum() / max(occ.sum(), 1)
+    recall = (seen & binary_dilation(occ, k)).sum() / max(seen.sum(), 1)
+    return precision, recall
+
+
+# ---- a simulated scene for the matcher's tests -----------------------------------------------------------
+MODEL = SensorModel(max_range=30.0, max_urange=29.0)
+RES = 0.047  # walls of the simulated world (whole metres) do not fall on cell boundaries
+
+
+def scan_at(pose, n=181):
+    segs = world_segments()
+    ang = np.linspace(-np.pi / 2, np.pi / 2, n)
+    dirs = np.stack([np.cos(pose[2] + ang), np.sin(pose[2] + ang)], axis=1)
+    r = raycast(segs, pose[0], pose[1], dirs, 30.0)
+    r[~np.isfinite(r)] = 81.0
+    return r, ang
+
+
+def slot(beams):
+    """One climb's patch slot with room for ``beams`` beams (0: no room, the climb reads the map)."""
+    occ, mean, org = patch_workspace(1, beams)
+    return Patches(occ[0], mean[0], org[0])
+
+
+def grid0(g):
+    """Map 0 of grid set g as the scan matcher's functions take it."""
+    return g.view(0)
+
+
+def climb(lstep, astep, iterations, coarse=1, fit=0, fit_from=2):
+    return Climb(float(lstep), float(astep), int(iterations), int(coarse), int(fit), int(fit_from))
+
+
+def map_of(poses, res=0.047):
+    g = GridSet(1, res)
+    cells = {}
+    for p in poses:
+        r, a = scan_at(p)
+        integrate_scan(g, [0], np.array([p]), np.zeros(3), r, a, MODEL)
+        integrate_ref(cells, p, np.zeros(3), r, a, res, MODEL)
+    return g, cells
