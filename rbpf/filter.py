@@ -14,14 +14,13 @@ One update (Grisetti, Stachniss, Burgard 2007):
    ``matchGate`` > 0, a mode more than that many standard deviations of the motion model from the odometry
    prediction) keeps the motion sample, weighted by its likelihood;
 4. resampling: Neff of the weights exp((w - max w) / (ogain 30)), GMapping's smoothing at its 30 particles
-   (GMapping divides by ogain N, which flattens the weights N-fold: at 300 particles Intel resampled 175
-   times instead of 614 and the filter diverged, 8.5 m); systematic
+   (GMapping divides by ogain N, which flattens the weights N-fold: with hundreds of particles the filter
+   then hardly resamples and diverges, docs/design.md); systematic
    resampling when Neff < resampleThreshold N forks maps and paths in O(particles), and resets the weights;
 5. map: the scan is integrated into every particle's map at its new pose (copy-on-write tiles; with
    ``particleRays`` finite, only the hits' rays, each over its last ``particleRays`` metres); after a
    resampling, once per parent drawn, its copies sharing the result (the maps of integrating first and
-   copying after, without the tiles of the particles not drawn: Intel at 300 particles, 5 % fewer tiles at
-   the peak).
+   copying after, without the tiles of the particles not drawn, which lowers the peak).
 The best particle is the one with the highest accumulated log weight.
 """
 

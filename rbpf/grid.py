@@ -329,8 +329,8 @@ class GridSet:
         parents = np.ascontiguousarray(parents, dtype=np.int64)
         if parents.shape == (self.n_maps,) and parents.size and parents.min() >= 0 and parents.max() < self.n_maps \
                 and (parents[1:] >= parents[:-1]).all():
-            # resampling's case: in place, without a second set of tables (Intel, 300 particles, 16-cell
-            # tiles: 8-12 MB of tables; the peak RSS measured 1-2 MB lower)
+            # resampling's case: in place, without a second set of tables (with many particles and small
+            # tiles the tables are megabytes)
             _fork_sorted(self.tables, self.ref, self.free_stack, self.free_top, parents)
             return
         new = self.tables[parents]

@@ -229,8 +229,7 @@ def integrate_scan(grids, which, poses, mount, ranges, angles, model: SensorMode
     ``ray_back`` finite: only the hits' rays, each traced from ``ray_back`` metres before its end (from the
     laser where it is shorter; 0: the end cell alone, as GMapping's particles have it, their node turning the
     matcher's map generation off). The scan matcher reads cells only around end points, where the hits' last
-    few cells hold the counts that matter, for a fraction of the cells of whole rays (Intel: about 28000
-    cells a scan)."""
+    few cells hold the counts that matter, for a fraction of the cells of whole rays."""
     which = np.ascontiguousarray(which, dtype=np.int64)
     poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
     if poses.shape[0] != which.shape[0]:

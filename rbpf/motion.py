@@ -20,9 +20,8 @@ Two forms, ``motionModel`` in the config:
 - ``"pr"``: Probabilistic Robotics 5.4's (rot1, trans, rot2) with the sigmas above. It is degenerate when the
   robot turns in place: rot1 is then the direction of a few millimetres of translation, known to
   stt |rot1|, so a scan-match mode 2 cm to the side is hundreds of standard deviations off (tested) and
-  the proposal discards it, and the samples spread along one line only. On Intel the local form is
-  better (the filter's own trajectory, seed 0, as then configured: 0.050 m vs 0.059 m; update scans only:
-  0.032 m vs 0.058 m); on fr079 the two are equal.
+  the proposal discards it, and the samples spread along one line only. The local form is the filter's
+  (docs/design.md has the comparison); "pr" stays for the tests of the model.
 """
 
 from __future__ import annotations

@@ -10,13 +10,13 @@ import numpy as np
 from rbpf.logs import open_log
 
 
-SCAN_CACHE_BYTES = 512 << 20   # the beams a run keeps for the steps after the filter (Intel: 10 MB)
+SCAN_CACHE_BYTES = 512 << 20   # the beams a run keeps for the steps after the filter (a 180-beam log: 1 MB per 1400 scans)
 
 
 class ScanCache:
     """The beams of every scan a run has read, so that the steps after the filter (final map, refinement) need
     not parse the log again: the float32 ranges end to end in chunks of CHUNK values, each distinct angle array
-    once, a row of (chunk, start, beams, angle array) and the laser pose a scan (Intel: 10 MB). Past ``budget``
+    once, a row of (chunk, start, beams, angle array) and the laser pose a scan. Past ``budget``
     bytes it gives up (``full``) and those steps read the log. ``items``: the scans kept, a sequence of objects
     with ``ranges``, ``angles`` and ``laser_pose``."""
 

@@ -48,8 +48,8 @@ class KissOdometry:
     voxel_size   the map's voxel (m), see :func:`default_voxel`
     threads      threads for kiss-icp's registration (1 by default, so that it does not fight numba)
     fixed_threshold  the correspondence scale (m; pairs within 3x are matched); None = kiss-icp's adaptive
-                 threshold, which on sparse planar scans grows to metres and lets ICP slide (measured on
-                 Intel), so :class:`rbpf.odometry.KissStream` passes 3 voxels
+                 threshold, which on sparse planar scans grows to metres and lets ICP slide, so
+                 :class:`rbpf.odometry.KissStream` passes 3 voxels
     gate         (metres, radians): with a wheel guess, a registration that moves the pose farther than this
                  from the guess is rejected and the guess kept (counted in ``rejected``)
     """

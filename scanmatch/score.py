@@ -239,10 +239,10 @@ def nearest(grid, m, w, kernel):
     return best, bmx, bmy
 
 
-# The hill climb's last rounds move each end point by a cell at most (Intel: 95-97 % of end points stay
-# within a cell of where they were when the climb reached its sharp score, 99 % within 2): the cells around
-# each end point are read from the map once (:func:`read_patches`) and those rounds search the patch instead
-# of the map (a patch of 2 cells' reach: the climbs no faster, for 64 % more cells read).
+# The hill climb's last rounds move each end point by a cell at most (almost every end point stays within a
+# cell of where it was when the climb reached its sharp score): the cells around each end point are read
+# from the map once (:func:`read_patches`) and those rounds search the patch instead of the map (a patch of
+# 2 cells' reach read more cells and was no faster).
 PATCH_REACH = 1                       # cells an end point may move and still be scored from its patch
 PATCH_SIDE = 2 * (PATCH_REACH + 2) + 1   # + the kernel (1 cell) + the back cell (up to 2 cells further on)
 

@@ -13,13 +13,12 @@ Conventions (see datasets/README.md):
   default; "auto" is the same): the pose the logger associated with that scan, which GMapping's reader
   takes too. ``odom_source="odom"`` interpolates the ODOM lines at the scan's timestamp instead (held at the
   first/last message outside their span; gaps longer than ``max_odom_gap`` are bridged and counted). The
-  laser lines' odometry is the better one: over Intel's short benchmark relations (at most 12 scans apart)
-  it is off by 0.021 m and 1.42 deg on average, the interpolated ODOM by 0.033 m and 1.68 deg (fr079:
-  equal). One source per log: the two disagree by up to 0.76 m in intel.clf. ODOM lines are still read for
-  their velocity (below).
-- Reversing: an ODOM line's ``tv`` is the signed forward velocity. In fr079.clf the odometry pose advances
-  along the heading in all 315 ODOM steps where tv < 0 (the robot reversing; the benchmark relations have
-  it going back), so the raw odometry is up to 0.8 m off in a few scans. With ``reverse_fix`` (default), a
+  laser lines' odometry agrees better with the benchmark relations than the interpolated ODOM
+  (docs/design.md); one source per log, since the two can disagree by most of a metre. ODOM lines are still
+  read for their velocity (below).
+- Reversing: an ODOM line's ``tv`` is the signed forward velocity. Some loggers advance the odometry pose
+  along the heading while tv < 0 (the robot reversing), so the raw odometry is wrong by the reversed
+  distance over those steps. With ``reverse_fix`` (default), a
   scan-to-scan odometry step whose forward part is positive while the ODOM velocities between the two scans
   average below -REVERSE_TV has its forward part mirrored, and the odometry continues from the mirrored pose
   (counted in ``stats.odom_source``). A log without such steps is read bit for bit as without the fix.
@@ -382,9 +381,8 @@ class CarmenReader:
         return odom_p[j][3]
 
     def _unreverse(self, stamp, odom, odom_t, odom_p):
-        """Odometry that moves the robot forward while the ODOM velocity says it is reversing (fr079: every
-        one of its 315 ODOM steps with tv < 0 advances along the heading; the relations have the robot going
-        back) has that step's forward part mirrored. Nothing changes in a log without such steps."""
+        """Odometry that moves the robot forward while the ODOM velocity says it is reversing has that step's
+        forward part mirrored. Nothing changes in a log without such steps."""
         prev = self._rev
         self._rev = (stamp, odom)
         if prev is None:
