@@ -12,34 +12,53 @@ from rbpf.poses import compose, inverse, relative_many, wrap
 class ConstantVelocity:
     """The motion input without odometry (``odometry = "none"``): each particle moves at its own recent
     velocity, its motion over its last ``cvSmooth`` updates (the turn over its last ``cvSmoothTurn``) per
-    second, for the time since the last scan (at most MAX_GAP s). Every scan is an update, so each particle's
+    second, for the time since the last scan (at most MAX_GAP s). The clock is the scans' timestamps, unless
+    they bunch (more than UNRELIABLE of the intervals so far under BUNCHED x the mean scan period: a logger
+    that buffers scans and stamps them as it writes them); then it is the scan count, one mean
+    period a scan, since the laser scans at its rate whatever the stamps say. Every scan is an update, so each particle's
     matching on its own map corrects its prediction scan by scan, and the particles are the hypotheses of where
     the scans slipped (along a corridor, where the matching cannot tell). The scan's odometry pose is the last
     one moved by the best particle's prediction (the run's ``odom`` bookkeeping). The prediction depends only
     on the filter's state and the scans' times, so a resumed run predicts as the interrupted one did."""
 
     MAX_GAP = 1.0
+    BUNCHED = 0.2       # an interval under this share of the mean scan period is bunched ...
+    UNRELIABLE = 0.05   # ... and with more than this share of them, the stamps are not a clock
+    MIN_SCANS = 20      # the stamps are trusted until this many scans have been seen
 
     def __init__(self, cfg: Config):
         self.smooth = int(cfg.cvSmooth)
         self.smooth_turn = int(cfg.cvSmoothTurn)
         self.stamps = np.empty(1024)   # every scan's time, in read order (the path nodes' scan indices index it)
         self.count = 0
+        self.bunched = 0
 
     def _add(self, stamp: float) -> None:
         if self.count == self.stamps.shape[0]:
             self.stamps = np.concatenate([self.stamps, np.empty_like(self.stamps)])
+        if self.count >= 2:
+            period = (stamp - self.stamps[0]) / self.count
+            self.bunched += int(stamp - self.stamps[self.count - 1] < self.BUNCHED * period)
         self.stamps[self.count] = stamp
         self.count += 1
 
+    def _clock(self, index):
+        """The time of the scans ``index`` on the run's clock (seconds): their stamps, or where the stamps
+        bunch, their count times the mean scan period."""
+        n = self.count
+        if n > self.MIN_SCANS and self.bunched > self.UNRELIABLE * (n - 1):
+            period = (self.stamps[n - 1] - self.stamps[0]) / (n - 1)
+            return np.asarray(index, dtype=np.float64) * period
+        return self.stamps[index]
+
     def steps(self, pf) -> np.ndarray:
         """(N, 3) each particle's predicted (forward, left, turn) since its last update."""
-        now = self.stamps[self.count - 1]
+        now = self._clock(self.count - 1)
         step = np.zeros((pf.n, 3))
         for m, axes in ((self.smooth, slice(0, 2)), (self.smooth_turn, slice(2, 3))):
             s0, p0, s1, p1 = pf.recent_paths(m)
-            span = self.stamps[s1] - self.stamps[s0]
-            dt = np.clip(now - self.stamps[s1], 0.0, self.MAX_GAP)
+            span = self._clock(s1) - self._clock(s0)
+            dt = np.clip(now - self._clock(s1), 0.0, self.MAX_GAP)
             scale = np.where((s1 > s0) & (span > 1e-6), dt / np.maximum(span, 1e-6), 0.0)
             step[:, axes] = (relative_many(p0, p1) * scale[:, None])[:, axes]
         return step

@@ -103,3 +103,30 @@ def test_no_odometry_has_no_poses_to_map_or_match_alone(bare, capsys):
         assert main([cmd, str(d / "bare.clf"), "--out", str(d / cmd), "--odometry", "none"]) == 2
         err = capsys.readouterr().err
         assert "odometry = 'none' gives no poses" in err and "Traceback" not in err
+
+
+def test_bunched_stamps_give_way_to_the_scan_count():
+    """A logger that stamps scans in bursts (many intervals of a millisecond, then long gaps): the prediction's
+    clock is the scan count at the mean period, so a particle moving steadily per scan is predicted to move
+    as much again, whatever the stamps; regular stamps stay the clock."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    stamps = np.cumsum(np.where(rng.random(200) < 0.4, 0.001, 0.33))      # 40 % bunched
+    cv = ConstantVelocity(Config(odometry="none"))
+    cv.smooth = cv.smooth_turn = 2
+    for t in stamps[:-1]:
+        cv(_Scan(float(t)), None, live=False)
+    n = len(stamps) - 1
+    # one particle that moved 0.1 m and 0.02 rad a scan over its last two updates (scans n-3 .. n-1)
+    old = ([n - 3], [[0.0, 0.0, 0.0]])
+    new = ([n - 1], [[0.2, 0.0, 0.04]])
+    pf = _Filter([0.2, 0.0, 0.04], old, new, best=0)
+    _, inc = cv(_Scan(float(stamps[-1])), pf)
+    assert cv.bunched > cv.UNRELIABLE * n
+    np.testing.assert_allclose(inc, [[0.1, 0.0, 0.02]], atol=1e-12)
+    regular = ConstantVelocity(Config(odometry="none"))
+    for t in np.arange(100) * 0.2:
+        regular(_Scan(float(t)), None, live=False)
+    assert regular.bunched == 0
+    np.testing.assert_array_equal(regular._clock(np.arange(100)), np.arange(100) * 0.2)
