@@ -91,7 +91,7 @@ class Config:
     odomSource = "line"          # CARMEN: the laser lines' odometry, as GMapping reads it
     odomReverseFix = True        # CARMEN: odometry advancing while ODOM's velocity is negative is mirrored
     cvSigmaXY = 0.02             # odometry 'none': error of the constant-velocity prediction per update (m)
-    cvSigmaTheta = 0.02          # ... and of its angle (rad)
+    cvSigmaTheta = 0.05          # ... and of its angle (rad): a turn rate changing by 0.25 rad/s within 0.2 s
     cvSmooth = 5                 # ... the velocity and turn rate: the mean over this many updates
     cvSmoothTurn = 5
     tileShift = 5                # tiles of 32 x 32 cells
@@ -105,6 +105,7 @@ class Config:
     odomJump = 2.0               # odometry steps longer than this between scans are cut out (m)
     fullnessThreshold = 0.1      # a cell with hits / visits above this is occupied for matching
     matchGate = 8.0              # a match farther than this many motion-model sigmas from the odometry fails
+                                 # (with odometry: without it the prediction is the filter's own, no evidence)
 
     # many particles (at least MANY_PARTICLES): cheaper matching and smaller particle maps, chosen by the count
     MANY_PARTICLES = 100

@@ -235,8 +235,10 @@ class ParticleFilter:
                                     self._patches.get(beams.bx.shape[0]))
             t2 = time.perf_counter()
             tm["matching"] += t2 - t1
-            tuning = (float(cfg.minimumScore), float(cfg.matchGate), int(cfg.kernelSize), float(cfg.sigma),
-                      float(cfg.lsigma))
+            # the gate checks a match against the odometry; without odometry the prediction is the filter's
+            # own extrapolation, and a match far from it says the robot changed its speed, not that it is wrong
+            gate = 0.0 if cfg.odometry == "none" else cfg.matchGate
+            tuning = (float(cfg.minimumScore), float(gate), int(cfg.kernelSize), float(cfg.sigma), float(cfg.lsigma))
             new, dlogw, ok = _propose(maps, self.poses, moved, mode, score, self.offsets, gauss, inc,
                                       motion.noise(cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors), beams, tuning)
             t3 = time.perf_counter()
