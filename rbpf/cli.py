@@ -161,9 +161,8 @@ def cmd_compare(args) -> int:
         if "eval" in f:
             e = f["eval"]
             line += f"{e['trans_mean']:.4f} m {e['rot_mean']:.3f} deg over {e['matched']} relations; "
-        q = f["map_quality"]
         line += (f"map {f['map']['width']}x{f['map']['height']}, end points on walls {f['endpoint_agreement']:.3f}, "
-                 f"confident {q.get('confident_fraction', 0):.3f}, entropy {q.get('mean_entropy_bits', 0):.3f} bits")
+                 f"path {f['path_length_m']:.0f} m")
         print(line)
     print(f"compare: -> {r['picture']}, {os.path.join(args.out, 'compare.json')}")
     return 0

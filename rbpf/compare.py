@@ -1,7 +1,7 @@
-"""``rbpf compare``: the raw-odometry map beside the filter's map, on one canvas, with figures.
+"""``rbpf compare``: the raw-odometry map beside the filter's map (and kiss-icp's), with figures.
 
-Every map is drawn into the same world-aligned canvas (same resolution, same origin), so the panels line up
-pixel for pixel; the last panel overlays the occupied cells of all of them.
+Every map is placed on one world-aligned canvas (same resolution, same origin), so the panels share their
+limits in metres; the last panel overlays the occupied cells of all of them.
 """
 
 from __future__ import annotations
@@ -53,36 +53,6 @@ def place(prob, origin, canvas_origin, shape, resolution):
     return out
 
 
-def grey(prob: np.ndarray) -> np.ndarray:
-    """RGB of a map in the map_server grey scale of map.png (row 0 = lowest y)."""
-    from rbpf.outputs import map_image
-
-    return np.repeat(map_image(prob)[::-1][..., None], 3, axis=2)
-
-
-def draw_path(img, xy, canvas_origin, resolution, colour, width: int = 1) -> None:
-    """Draw the polyline ``xy`` (metres) into ``img`` (row 0 = lowest y), sampling each segment every half cell."""
-    xy = np.asarray(xy, dtype=np.float64)[:, :2]
-    if xy.shape[0] == 0:
-        return
-    if xy.shape[0] == 1:
-        pts = xy
-    else:
-        seg = np.diff(xy, axis=0)
-        n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / (0.5 * resolution)).astype(int))
-        t = np.concatenate([np.arange(m) / m for m in n])
-        i = np.repeat(np.arange(seg.shape[0]), n)
-        pts = np.vstack([xy[i] + t[:, None] * seg[i], xy[-1:]])
-    c = np.floor((pts[:, 0] - canvas_origin[0]) / resolution).astype(int)
-    r = np.floor((pts[:, 1] - canvas_origin[1]) / resolution).astype(int)
-    h, w = img.shape[:2]
-    for dr in range(-(width // 2), width - width // 2):
-        for dc in range(-(width // 2), width - width // 2):
-            rr, cc = r + dr, c + dc
-            ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-            img[rr[ok], cc[ok]] = colour
-
-
 def overlay(probs, names) -> np.ndarray:
     """White canvas; each map's occupied cells in its colour (where they coincide, the colours mix)."""
     h, w = probs[0].shape
@@ -101,33 +71,41 @@ def overlay(probs, names) -> np.ndarray:
     return img
 
 
-def render(panels, resolution: float, gap: int = 8):
-    """The picture: one panel per map with its trajectory, then the overlay with every trajectory.
-    ``panels``: list of (name, prob, origin, xy). Returns (RGB image with row 0 at the top, canvas info)."""
+def panel_title(name: str, fig: dict) -> str:
+    """A panel's title: the estimate and its figures (relation error where relations are known)."""
+    parts = [name]
+    if "eval" in fig:
+        e = fig["eval"]
+        parts.append(f"{e['trans_mean']:.4f} m, {e['rot_mean']:.2f} deg mean error over {e['matched']} relations")
+    parts.append(f"{100 * fig['endpoint_agreement']:.1f} % of end points on walls, path {fig['path_length_m']:.0f} m")
+    return "\n".join(parts)
+
+
+MARGIN_M = 1.0   # the panels' limits: the cells some map has evidence on, and this much round them
+
+
+def figure(path, panels, resolution: float, titles) -> dict:
+    """compare.png (:func:`rbpf.plots.compare_figure`): every map on the canvas of all of them, the panels'
+    limits the union of the cells with evidence; returns the canvas (origin, size, limits, titles)."""
+    from rbpf.occupancy import FREE_THRESH
+    from rbpf.plots import compare_figure
+
     origin, shape = canvas_of([(p[1], p[2]) for p in panels], resolution)
     placed = [place(prob, o, origin, shape, resolution) for _, prob, o, _ in panels]
-    width = max(1, int(round(0.15 / resolution)))
-    images = []
-    for (name, _, _, xy), prob in zip(panels, placed):
-        img = grey(prob)
-        draw_path(img, xy, origin, resolution, COLOURS[name], width)
-        images.append(img)
+    with np.errstate(invalid="ignore"):
+        ev = np.any([(p > OCCUPIED) | (p < FREE_THRESH) for p in placed], axis=0)
+    rows, cols = np.nonzero(ev.any(axis=1))[0], np.nonzero(ev.any(axis=0))[0]
+    if rows.size == 0:
+        rows, cols = np.array([0, shape[0] - 1]), np.array([0, shape[1] - 1])
+    limits = (origin[0] + cols[0] * resolution - MARGIN_M, origin[0] + (cols[-1] + 1) * resolution + MARGIN_M,
+              origin[1] + rows[0] * resolution - MARGIN_M, origin[1] + (rows[-1] + 1) * resolution + MARGIN_M)
+    extent = (origin[0], origin[0] + shape[1] * resolution, origin[1], origin[1] + shape[0] * resolution)
     ov = overlay(placed, [p[0] for p in panels])
-    for name, _, _, xy in panels:
-        draw_path(ov, xy, origin, resolution, COLOURS[name], width)
-    images.append(ov)
-    h = shape[0]
-    sep = np.full((h, gap, 3), 255, dtype=np.uint8)
-    row = []
-    for i, img in enumerate(images):
-        if i:
-            row.append(sep)
-        row.append(img[::-1])          # top of the picture = highest y
-    info = {"origin": [float(origin[0]), float(origin[1])], "resolution": resolution, "panel_width": shape[1],
-            "panel_height": shape[0], "gap": gap,
-            "panels": [p[0] for p in panels] + ["overlay"],
-            "colours": {p[0]: list(COLOURS[p[0]]) for p in panels}}
-    return np.concatenate(row, axis=1), info
+    shown = compare_figure(path, [(name, prob, o, resolution, xy, t) for (name, prob, o, xy), t in zip(panels, titles)],
+                           ov, extent, limits, {k: tuple(c / 255 for c in v) for k, v in COLOURS.items()})
+    return {"origin": [float(origin[0]), float(origin[1])], "resolution": resolution, "width": shape[1],
+            "height": shape[0], "limits": [float(v) for v in limits], "panels": [p[0] for p in panels] + ["overlay"],
+            "titles": shown, "colours": {p[0]: list(COLOURS[p[0]]) for p in panels}}
 
 
 def endpoint_agreement(log, stamps, poses, prob, origin, resolution, cfg, skip_bad_lines=False) -> float:
@@ -178,8 +156,7 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
     """Run the raw-odometry mapper, the filter and (``scan_matching``) kiss-icp alone on ``log`` into
     ``out_dir``/odometry, /filter, /scan_matching, and write ``compare.png`` and ``compare.json``."""
     from rbpf.accuracy import evaluate_files
-    from rbpf.maps import map_quality
-    from rbpf.outputs import ensure_dir, read_map, write_json, write_png
+    from rbpf.outputs import ensure_dir, read_map, write_json
     from rbpf.mapjob import MapJob
     from rbpf.pipeline import RunJob
     from rbpf.prepare import effective_config, resolve_log
@@ -207,9 +184,11 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
         m = job(d)
         prob, origin, res = read_map(os.path.join(d, "map.yaml"))
         stamps, poses = _trajectory_xy(os.path.join(d, "trajectory.txt"))
+        # no map-only figures (the share of confident cells, the entropy): a smeared map sweeps a large free
+        # area and scores well on them; the share of end points on walls tells consistent from smeared
         fig = {"folder": d, "map": {"width": int(prob.shape[1]), "height": int(prob.shape[0]),
                                     "origin": [float(origin[0]), float(origin[1])], "resolution": res},
-               "map_quality": map_quality(prob), "trajectory_poses": len(stamps),
+               "trajectory_poses": len(stamps),
                "endpoint_agreement": endpoint_agreement(log, stamps, poses, prob, origin, res, ecfg,
                                                         skip_bad_lines),
                "path_length_m": float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T))) if len(poses) > 1
@@ -218,10 +197,10 @@ def compare(log, out_dir, cfg, relations=None, skip_bad_lines=False, rrd=None, s
             fig["wall_s"] = float(m["wall_s"])
         if relations:
             fig["eval"] = evaluate_files(os.path.join(d, "trajectory.txt"), relations)
+        fig["title"] = panel_title(name, fig)
         figures[name] = fig
         panels.append((name, prob, origin, poses))
-    img, canvas = render(panels, res)
-    write_png(os.path.join(out_dir, "compare.png"), img)
+    canvas = figure(os.path.join(out_dir, "compare.png"), panels, res, [figures[p[0]]["title"] for p in panels])
     result = {"log": log, "relations": relations, "maps": figures, "canvas": canvas,
               "picture": os.path.join(out_dir, "compare.png")}
     write_json(os.path.join(out_dir, "compare.json"), result)

@@ -201,6 +201,20 @@ class RunJob:
         again = map_along(upd, cfg, refined, log_odds=False)
         return refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
 
+    def _picture(self, prob, origin, traj, st) -> None:
+        """trajectory.png: the map, the corrected trajectory over it and, thin, the motion input's own path."""
+        from rbpf.plots import trajectory_plot
+
+        cfg = self.cfg
+        paths = []
+        if cfg.odometry != "none":
+            name = "odometry" if cfg.odometry == "wheel" else f"{cfg.odometry} odometry"
+            paths.append((f"{name} (as logged, from the same start)", np.asarray(st["odom"])[:, :2], "tab:green", 0.5))
+        paths.append(("corrected trajectory", np.asarray(traj)[:, :2], "tab:red", 0.9))
+        length = float(np.sum(np.hypot(*np.diff(np.asarray(traj)[:, :2], axis=0).T))) if len(traj) > 1 else 0.0
+        title = f"{os.path.basename(self.log)}: {len(traj)} scans, {length:.0f} m of path, map {cfg.delta:g} m cells"
+        trajectory_plot(os.path.join(self.out_dir, "trajectory.png"), prob, origin, cfg.delta, paths, title)
+
     def _write(self, st) -> dict:
         from rbpf.maps import dense_map, map_quality
         from rbpf.outputs import crop_to_evidence, write_map, write_text, write_trajectory
@@ -246,6 +260,7 @@ class RunJob:
             pf.times["refine"] = time.perf_counter() - t1
         prob, origin = crop_to_evidence(*dense_map(grids, 0, cfg.mapModel), cfg.delta)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
+        self._picture(prob, origin, traj, st)
         last = int(upd_scans[-1])
         self.viz.finish(pf, last, float(st["stamps"][last]), prob, origin, cfg.delta)
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())

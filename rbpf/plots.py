@@ -1,4 +1,5 @@
-"""Figures for a user: the relation errors of a trajectory (``rbpf eval --plot``).
+"""Figures for a user: the relation errors of a trajectory (``rbpf eval --plot``), the map with its
+trajectory (``trajectory.png``) and ``rbpf compare``'s panels.
 
 matplotlib (Agg, no display) draws them; written atomically like every output."""
 
@@ -54,3 +55,118 @@ def relation_plot(path, t1, t2, te, re, summary: dict, title: str = "") -> str:
         fig.savefig(f, format="png", dpi=110)
     plt.close(fig)
     return full
+
+
+def _nice_length(span: float) -> float:
+    """A round length (1, 2 or 5 x 10^k metres) near a fifth of ``span``."""
+    target = max(span / 5.0, 1e-3)
+    k = 10.0 ** np.floor(np.log10(target))
+    return float(min((m * k for m in (1.0, 2.0, 5.0, 10.0)), key=lambda v: abs(v - target)))
+
+
+def _draw_map(ax, prob, origin, resolution, limits=None):
+    """The map in map_server's trinary look (free white, occupied black, unknown grey) with axes in metres."""
+    from rbpf.outputs import trinary_image
+
+    h, w = prob.shape
+    extent = (origin[0], origin[0] + w * resolution, origin[1], origin[1] + h * resolution)
+    ax.imshow(trinary_image(prob), cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest")
+    ax.set_aspect("equal")
+    x0, x1, y0, y1 = limits if limits is not None else extent
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    return x1 - x0
+
+
+def _scale_bar(ax, span):
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    length = _nice_length(span)
+    label = f"{length:g} m"
+    ax.add_artist(AnchoredSizeBar(ax.transData, length, label, "lower right", pad=0.5, color="black",
+                                  frameon=True, size_vertical=length / 40.0))
+
+
+def _save(fig, path, dpi):
+    import matplotlib.pyplot as plt
+
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=dpi)
+    plt.close(fig)
+
+
+def trajectory_plot(path, prob, origin, resolution, paths, title: str) -> None:
+    """A PNG at ``path``: the map with each of ``paths`` ((label, (N, 2+) xy, colour, line width)) over it,
+    axes in metres, a scale bar and a legend; at most 1600 pixels wide."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h, w = prob.shape
+    aspect = h / max(w, 1)
+    fig, ax = plt.subplots(figsize=(12.0, float(np.clip(12.0 * aspect, 4.0, 14.0)) + 0.8), constrained_layout=True)
+    span = _draw_map(ax, prob, origin, resolution)
+    for label, xy, colour, width in paths:
+        xy = np.asarray(xy)
+        if xy.shape[0]:
+            ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=width, label=label)
+            ax.plot(xy[:1, 0], xy[:1, 1], "o", color=colour, ms=4)
+    _scale_bar(ax, span)
+    ax.legend(loc="upper right", fontsize=9)
+    ax.set_title(title, fontsize=10)
+    _save(fig, path, dpi=130)
+
+
+def compare_figure(path, panels, overlay_rgb, extent, limits, colours) -> list:
+    """A PNG at ``path``: one panel per estimate (``panels``: (name, prob, origin, resolution, xy, title)),
+    all with the same limits (``limits``: x0, x1, y0, y1 in metres), then the overlay of their walls
+    (``overlay_rgb``, row 0 = lowest y, covering ``extent``) with every path; at most 1600 pixels wide.
+    Returns the panels' titles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    n = len(panels) + 1
+    cols = 2 if n > 1 else 1
+    rows = (n + cols - 1) // cols
+    x0, x1, y0, y1 = limits
+    aspect = (y1 - y0) / max(x1 - x0, 1e-9)
+    pw = 6.0
+    fig, axes = plt.subplots(rows, cols, figsize=(pw * cols, rows * (pw * float(np.clip(aspect, 0.3, 2.0)) + 0.9)),
+                             constrained_layout=True, squeeze=False)
+    titles = []
+    for ax, (name, prob, origin, res, xy, title) in zip(axes.flat, panels):
+        span = _draw_map(ax, prob, origin, res, limits)
+        xy = np.asarray(xy)
+        if xy.shape[0]:
+            ax.plot(xy[:, 0], xy[:, 1], color=colours[name], lw=0.7, label=f"{name} path")
+        _scale_bar(ax, span)
+        ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(title, fontsize=9)
+        titles.append(title)
+    ax = axes.flat[len(panels)]
+    ax.imshow(overlay_rgb[::-1], extent=extent, interpolation="nearest")
+    for name, _, _, _, xy, _ in panels:
+        xy = np.asarray(xy)
+        if xy.shape[0]:
+            ax.plot(xy[:, 0], xy[:, 1], color=colours[name], lw=0.5)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(handles=[Line2D([], [], color=colours[p[0]], lw=3, label=f"{p[0]} walls and path") for p in panels],
+              loc="upper right", fontsize=8)
+    title = "overlay: each map's occupied cells in its colour (darker where they agree)"
+    ax.set_title(title, fontsize=9)
+    titles.append(title)
+    for extra in list(axes.flat)[n:]:
+        extra.set_visible(False)
+    dpi = min(130.0, 1600.0 / (pw * cols))
+    _save(fig, path, dpi=dpi)
+    return titles

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rbpf.cli import main
-from rbpf.compare import COLOURS, canvas_of, draw_path, find_relations, grey, place
-from rbpf.outputs import read_map, read_trajectory
+from rbpf.compare import COLOURS, canvas_of, find_relations, overlay, place
+from rbpf.outputs import read_map
 from rrd import decode_png, read_rrd
 
 
@@ -29,42 +29,50 @@ def test_figures(compared):
     assert flt["endpoint_agreement"] > odo["endpoint_agreement"] + 0.2
     assert 0 < odo["endpoint_agreement"] < flt["endpoint_agreement"] <= 1
     for m in (odo, flt, sm):
-        assert 0 < m["map_quality"]["mean_entropy_bits"] < 1 and m["map_quality"]["observed_cells"] > 1000
+        assert "map_quality" not in m          # figures of the map alone rank a smeared map well: not given
 
 
-def test_picture_panels_are_the_maps_aligned(compared):
+def test_picture_is_a_figure_whose_titles_are_the_json_figures(compared):
+    """compare.png: a figure at most 1600 px wide, one panel per estimate titled with its figures as
+    compare.json has them, and the overlay; every panel shares the limits, which hold every map's evidence."""
     out, r = compared
-    img = decode_png((out / "compare.png").read_bytes())
+    png = (out / "compare.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and 800 <= int.from_bytes(png[16:20], "big") <= 1600
     c = r["canvas"]
-    w, h, gap = c["panel_width"], c["panel_height"], c["gap"]
     names = list(r["maps"])
     assert names == ["odometry", "filter", "scan matching"] and c["panels"] == names + ["overlay"]
-    n = len(c["panels"])
-    assert img.shape == (h, n * w + (n - 1) * gap, 3)
-    maps = [read_map(out / name.replace(" ", "_") / "map.yaml") for name in names]
-    origin, shape = canvas_of([(p, o) for p, o, _ in maps], maps[0][2])
-    assert shape == (h, w) and np.allclose(origin, c["origin"])
-    for i, (name, (prob, o, res)) in enumerate(zip(names, maps)):
-        panel = img[:, i * (w + gap): i * (w + gap) + w]
-        ref = grey(place(prob, o, origin, shape, res))[::-1]
-        path = (panel == COLOURS[name]).all(axis=2)
-        assert path.sum() > 100                          # the trajectory is drawn
-        assert np.array_equal(panel[~path], ref[~path])  # everything else is the map, in place
-    ov = img[:, (n - 1) * (w + gap):]
-    occ = [np.nan_to_num(place(p, o, origin, shape, res), nan=0)[::-1] > 0.65 for p, o, res in maps]
-    filt = occ[1]
-    odo = occ[0] | occ[2]
-    only = filt & ~odo
-    mark = np.zeros(shape + (3,), dtype=np.uint8)
-    width = max(1, int(round(0.15 / c["resolution"])))
+    for name, title in zip(names, c["titles"]):
+        m = r["maps"][name]
+        assert title == m["title"] and title.startswith(name)
+        assert f"{m['eval']['trans_mean']:.4f} m" in title and f"{m['eval']['matched']} relations" in title
+        assert f"{100 * m['endpoint_agreement']:.1f} % of end points on walls" in title
+    x0, x1, y0, y1 = c["limits"]
     for name in names:
-        stamps, poses = read_trajectory(out / name.replace(" ", "_") / "trajectory.txt")
-        draw_path(mark, poses, origin, c["resolution"], (1, 1, 1), width)
-    on_path = mark[::-1, :, 0] == 1
-    sel = only & ~on_path
-    assert sel.sum() > 100
-    assert (ov[sel] == COLOURS["filter"]).all()
-    assert (ov[~filt & ~odo & ~on_path] == 255).all()
+        prob, o, res = read_map(out / name.replace(" ", "_") / "map.yaml")
+        ys, xs = np.nonzero(np.isfinite(prob))
+        assert x0 <= o[0] + xs.min() * res and o[0] + (xs.max() + 1) * res <= x1
+        assert y0 <= o[1] + ys.min() * res and o[1] + (ys.max() + 1) * res <= y1
+
+
+def test_overlay_colours_each_maps_walls():
+    """The overlay panel's image: a wall only one map has in that map's colour, walls of several darker mixes,
+    the rest white; the maps placed on one canvas by their origins."""
+    res = 0.1
+    a = np.full((10, 10), np.nan, dtype=np.float32)
+    a[2, 3] = 0.9
+    a[5, 5] = 0.9
+    b = np.full((10, 10), 0.1, dtype=np.float32)
+    b[5 - 2, 5 - 1] = 0.9             # b's origin is (0.1, 0.2): its cell (3, 4) is a's (5, 5)
+    origin, shape = canvas_of([(a, (0.0, 0.0)), (b, (0.1, 0.2))], res)
+    assert np.allclose(origin, (0.0, 0.0)) and shape == (12, 11)
+    pa, pb = place(a, (0.0, 0.0), origin, shape, res), place(b, (0.1, 0.2), origin, shape, res)
+    ov = overlay([pa, pb], ["odometry", "filter"])
+    assert tuple(ov[2, 3]) == COLOURS["odometry"]
+    both = np.array(COLOURS["odometry"], dtype=float) / 2 + np.array(COLOURS["filter"]) / 2
+    assert np.allclose(ov[5, 5], np.clip(both * 0.65, 0, 255).astype(np.uint8))
+    rest = np.ones(shape, dtype=bool)
+    rest[2, 3] = rest[5, 5] = False
+    assert (ov[rest] == 255).all()
 
 
 def test_recording_has_the_pair(compared):

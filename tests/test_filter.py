@@ -73,6 +73,8 @@ def test_outputs(sim_drift, run_drift):
     assert "particles = 20" in cfg and "maxRange = " in cfg
     for f in ("map.pgm", "map.yaml", "map.png", "map.npy"):
         assert (run_drift / f).exists()
+    png = (run_drift / "trajectory.png").read_bytes()     # the map with the paths: a PNG at most 1600 px wide
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and 800 <= int.from_bytes(png[16:20], "big") <= 1600
 
 
 def test_same_seed_same_trajectory(sim_drift, run_drift, tmp_path):
