@@ -59,28 +59,55 @@ def _common_log(p: argparse.ArgumentParser) -> None:
                    "the bundled sample if omitted")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="read on past malformed lines and report how many were skipped, by reason")
+    _quiet_option(p)
+
+
+def _quiet_option(p) -> None:
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print nothing but warnings and errors (no progress bar, no notes, no final line)")
+
+
+QUIET = {"on": False}   # --quiet: no progress, no notes, no final line; warnings and errors still print
+
+
+def _note(msg: str) -> None:
+    """What a run chose or did (stderr), unless --quiet."""
+    if not QUIET["on"]:
+        print(msg, file=sys.stderr)
+
+
+def _done(msg: str) -> None:
+    """A command's final line (stdout), unless --quiet."""
+    if not QUIET["on"]:
+        print(msg)
+
+
+def _shown():
+    """The progress bar's and the compile notice's setting: off with --quiet, else on a terminal only."""
+    return False if QUIET["on"] else None
 
 
 def _report_ranges(m) -> None:
     r = m.get("ranges") or {}
     if r.get("why") and r["why"] != "set by the configuration":
-        print(f"ranges: {r['why']}", file=sys.stderr)
+        _note(f"ranges: {r['why']}")
     lag = m.get("odometry_lag") or {}
     if lag.get("seconds"):
-        print(lag['why'], file=sys.stderr)
+        _note(lag['why'])
 
 
 def cmd_map(args) -> int:
     from rbpf.mapjob import MapJob
     from rbpf.progress import compile_notice
 
-    compile_notice()
+    compile_notice(_shown())
 
     cfg = _config_from(args)
-    m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines).run()
+    m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines,
+               progress=_shown()).run()
     _report_skipped(m)
     _report_ranges(m)
-    print(f"map: {m['scans_integrated']} scans -> {args.out}/map.pgm ({m['map']['width']}x{m['map']['height']} "
+    _done(f"map: {m['scans_integrated']} scans -> {args.out}/map.pgm ({m['map']['width']}x{m['map']['height']} "
           f"cells of {cfg.delta} m), {m['wall_s']:.1f} s")
     return 0
 
@@ -89,7 +116,7 @@ def cmd_run(args) -> int:
     from rbpf import api
     from rbpf.progress import compile_notice
 
-    compile_notice()
+    compile_notice(_shown())
 
     from rbpf.stopping import interruptible
 
@@ -102,7 +129,7 @@ def cmd_run(args) -> int:
     cfg = _config_from(args)
     viz = _visualizer(args)
     with interruptible() as stop:
-        m = api.run(args.log, args.out, config=cfg, progress=None, skip_bad_lines=args.skip_bad_lines, stop=stop,
+        m = api.run(args.log, args.out, config=cfg, progress=_shown(), skip_bad_lines=args.skip_bad_lines, stop=stop,
                     visualizer=viz, checkpoint_every=args.checkpoint_every, resume=bool(args.resume),
                     release_compiler_pages=not args.keep_llvm_pages).metrics
     _report_skipped(m)
@@ -118,7 +145,7 @@ def cmd_run(args) -> int:
         print(f"run: interrupted by {m['interrupted']} after {m['scans']} scans; trajectory, map and metrics "
               f"so far written to {args.out}", file=sys.stderr)
         return 143 if m["interrupted"] == "SIGTERM" else 130
-    print(f"run: {m['scans']} scans, {m['updates']} updates, {m['resamplings']} resamplings, "
+    _done(f"run: {m['scans']} scans, {m['updates']} updates, {m['resamplings']} resamplings, "
           f"{m['wall_s']:.1f} s -> {args.out}")
     return 0
 
@@ -155,7 +182,7 @@ def cmd_compare(args) -> int:
     cfg = _config_from(args)
     rrd = _check_rrd(args.rrd)
     r = compare(args.log, args.out, cfg, relations=args.relations, skip_bad_lines=args.skip_bad_lines,
-                rrd=rrd, spawn=args.rerun, scan_matching=not args.no_scan_matching)
+                rrd=rrd, spawn=args.rerun, scan_matching=not args.no_scan_matching, progress=_shown())
     for name, f in r["maps"].items():
         line = f"compare: {name:13s} "
         if "eval" in f:
@@ -163,8 +190,8 @@ def cmd_compare(args) -> int:
             line += f"{e['trans_mean']:.4f} m {e['rot_mean']:.3f} deg over {e['matched']} relations; "
         line += (f"map {f['map']['width']}x{f['map']['height']}, end points on walls {f['endpoint_agreement']:.3f}, "
                  f"path {f['path_length_m']:.0f} m")
-        print(line)
-    print(f"compare: -> {r['picture']}, {os.path.join(args.out, 'compare.json')}")
+        _done(line)
+    _done(f"compare: -> {r['picture']}, {os.path.join(args.out, 'compare.json')}")
     return 0
 
 
@@ -179,7 +206,7 @@ def cmd_convert(args) -> int:
     if info.get("mount_spread", 0) > 1e-3:
         print(f"warning: the laser mount varies by up to {info['mount_spread']:.4f} within the log; "
               f"/tf_static holds the median {info['mount']}", file=sys.stderr)
-    print(f"convert: {info['scans']} scans -> {args.out}")
+    _done(f"convert: {info['scans']} scans -> {args.out}")
     return 0
 
 
@@ -189,9 +216,9 @@ def cmd_odometry(args) -> int:
     cfg = _config_from(args)
     if cfg.odometry == "wheel":
         cfg = cfg.replace(odometry="kiss-icp")
-    m = MapJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines).run()
+    m = MapJob(args.log, args.out, cfg, skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
     _report_skipped(m)
-    print(f"odometry ({cfg.odometry}): {m['scans_integrated']} scans -> {args.out}/trajectory.txt, "
+    _done(f"odometry ({cfg.odometry}): {m['scans_integrated']} scans -> {args.out}/trajectory.txt, "
           f"{args.out}/map.pgm, {m['wall_s']:.1f} s")
     return 0
 
@@ -224,7 +251,7 @@ def cmd_simulate(args) -> int:
     sc = SimConfig(seed=args.seed, loops=args.loops, beams=args.beams, fov_deg=args.fov,
                    odom_noise=not args.exact_odometry, world=args.world)
     info = simulate(args.out, sc, gzip_log=args.gzip)
-    print(f"simulate: {info['scans']} scans -> {info['log']}")
+    _done(f"simulate: {info['scans']} scans -> {info['log']}")
     return 0
 
 
@@ -326,6 +353,7 @@ def _simulate_parser(sub) -> None:
                    "corridors; hall: a 40 x 30 m hall with six pillars")
     s.add_argument("--exact-odometry", action="store_true", help="odometry equal to the ground truth")
     s.add_argument("--gzip", action="store_true", help="write the log gzipped")
+    _quiet_option(s)
     s.set_defaults(func=cmd_simulate)
 
 
@@ -357,6 +385,7 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    QUIET["on"] = bool(getattr(args, "quiet", False))
     try:
         return int(args.func(args) or 0)
     except RbpfError as e:

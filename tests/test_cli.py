@@ -131,3 +131,22 @@ def test_run_help_gives_every_parameter_a_meaning_and_default():
     out = subprocess.run([sys.executable, "-m", "rbpf", "map", "--help"], capture_output=True, text=True,
                          env={**os.environ, "COLUMNS": "400"}).stdout
     assert "--delta" in out and "--particles" not in out and "--srr" not in out
+
+
+def test_quiet_prints_nothing_but_warnings(tmp_path, capsys):
+    """--quiet: no final line, no notes (the ranges chosen), no progress; a warning (lines skipped) still shows."""
+    assert main(["simulate", "--out", str(tmp_path / "sim"), "--loops", "1", "--quiet"]) == 0
+    log = tmp_path / "sim" / "sim.clf"
+    assert capsys.readouterr() == ("", "")
+    assert main(["map", str(log), "--out", str(tmp_path / "loud")]) == 0
+    loud = capsys.readouterr()
+    assert loud.out.startswith("map: ") and "ranges: " in loud.err
+    assert main(["map", str(log), "--out", str(tmp_path / "m"), "-q"]) == 0
+    assert capsys.readouterr() == ("", "")
+    lines = log.read_text().splitlines(keepends=True)
+    bad = tmp_path / "bad.clf"
+    bad.write_text("".join(lines[:5]) + "FLASER 3 1.0 oops\n" + "".join(lines[5:]))
+    assert main(["map", str(bad), "--out", str(tmp_path / "b"), "--quiet", "--skip-bad-lines"]) == 0
+    got = capsys.readouterr()
+    assert got.out == "" and got.err.startswith("warning: 1 lines skipped")
+    assert (tmp_path / "m" / "map.pgm").exists()
