@@ -62,16 +62,27 @@ def test_same_slam_result_from_bag_and_log(bags, tmp_path):
 
 
 def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=False, scans_only=False, mcap=False,
-                  intensities=False, odom_topic=False):
-    """A ROS 2 bag written here: /scan (odd readings), odometry only on /tf, the mount on /tf_static; with
-    ``scans_only``, /scan and an unrelated /rosout topic alone; ``mcap``: the mcap storage instead of sqlite3;
-    ``intensities``: scans with intensities; ``odom_topic``: the odometry on a nav_msgs/Odometry topic, no /tf."""
-    from rosbags.rosbag2 import Writer
+                  intensities=False, odom_topic=False, ros1=False, diagnostics=False):
+    """A ROS 2 bag written here (``ros1``: a ROS 1 .bag): /scan (odd readings), odometry only on /tf, the mount
+    on /tf_static; with ``scans_only``, /scan and an unrelated /rosout topic alone (``diagnostics``: and a
+    /diagnostics topic); ``mcap``: the mcap storage instead of sqlite3; ``intensities``: scans with
+    intensities; ``odom_topic``: the odometry on a nav_msgs/Odometry topic, no /tf; ``with_static`` False: no
+    /tf_static topic at all."""
     from rosbags.typesys import Stores, get_typestore
 
-    ts = get_typestore(Stores.ROS2_HUMBLE)
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1:      # rosbags' ROS 1 store lacks tf2's TFMessage; a recorded bag carries its definition
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
     T = ts.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    Time = T["builtin_interfaces/msg/Time"]
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+
+    def Header(stamp, frame_id):
+        if ros1:
+            return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
+        return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
     V, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
     Tr, TFS, TFM = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"], T["tf2_msgs/msg/TFMessage"]
     LS = T["sensor_msgs/msg/LaserScan"]
@@ -84,22 +95,33 @@ def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=Fals
         q = Q(x=sr * cy, y=-sr * sy if roll else 0.0, z=cr * sy, w=cr * cy)
         return TFS(header=hdr(t, parent), child_frame_id=child, transform=Tr(translation=V(x=x, y=y, z=0.3), rotation=q))
 
-    from rosbags.rosbag2 import StoragePlugin
+    if ros1:
+        from rosbags.rosbag1 import Writer
 
-    plugin = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
-    with Writer(path, version=9, storage_plugin=plugin) as w:
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+    with writer as w:
         cs = w.add_connection("/scan", LS.__msgtype__, typestore=ts)
         if scans_only:
             Str = T["std_msgs/msg/String"]
             cr = w.add_connection("/rosout", Str.__msgtype__, typestore=ts)
-            w.write(cr, 100_000_000_000, ts.serialize_cdr(Str(data="hello"), Str.__msgtype__))
+            w.write(cr, 100_000_000_000, serialize(Str(data="hello"), Str.__msgtype__))
+        if diagnostics:
+            DA, DS = T["diagnostic_msgs/msg/DiagnosticArray"], T["diagnostic_msgs/msg/DiagnosticStatus"]
+            cd = w.add_connection("/diagnostics", DA.__msgtype__, typestore=ts)
+            da = DA(header=hdr(100.0, ""), status=[DS(level=0, name="laser", message="ok", hardware_id="", values=[])])
+            w.write(cd, 100_000_000_000, serialize(da, DA.__msgtype__))
         if two_scan_topics:
             w.add_connection("/scan_rear", LS.__msgtype__, typestore=ts)
-        ct = w.add_connection("/tf", TFM.__msgtype__, typestore=ts)
-        cst = w.add_connection("/tf_static", TFM.__msgtype__, typestore=ts)
+        if not odom_topic:
+            ct = w.add_connection("/tf", TFM.__msgtype__, typestore=ts)
         if with_static and not scans_only:
+            cst = w.add_connection("/tf_static", TFM.__msgtype__, typestore=ts, **({"latching": 1} if ros1 else {}))
             st = TFM(transforms=[tf(100.0, "base_link", "laser", 0.2, -0.1, 0.05, roll=math.pi if flipped else 0.0)])
-            w.write(cst, 100_000_000_000, ts.serialize_cdr(st, TFM.__msgtype__))
+            w.write(cst, 100_000_000_000, serialize(st, TFM.__msgtype__))
         if odom_topic:
             Od = T["nav_msgs/msg/Odometry"]
             co = w.add_connection("/odom", Od.__msgtype__, typestore=ts)
@@ -116,16 +138,16 @@ def _handmade_bag(path, *, two_scan_topics=False, with_static=True, flipped=Fals
                     twist=T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
                     covariance=np.zeros(36))
                 od = Od(header=hdr(t, "odom"), child_frame_id="base_link", pose=pose, twist=twist)
-                w.write(co, int(round(t * 1e9)), ts.serialize_cdr(od, Od.__msgtype__))
+                w.write(co, int(round(t * 1e9)), serialize(od, Od.__msgtype__))
                 continue
-            w.write(ct, int(round(t * 1e9)), ts.serialize_cdr(m, TFM.__msgtype__))
+            w.write(ct, int(round(t * 1e9)), serialize(m, TFM.__msgtype__))
         for k in range(3):                     # scans between odometry samples
             t = 100.25 + 0.3 * k
             r = np.array([1.0, np.inf, np.nan, 0.01, 35.0, 2.5], dtype=np.float32)
             m = LS(header=hdr(t, "laser"), angle_min=-0.5, angle_max=0.5, angle_increment=0.2, time_increment=0.0,
                    scan_time=0.0, range_min=0.05, range_max=30.0, ranges=r,
                    intensities=np.full(r.size if intensities else 0, 100.0, np.float32))
-            w.write(cs, int(round(t * 1e9)), ts.serialize_cdr(m, LS.__msgtype__))
+            w.write(cs, int(round(t * 1e9)), serialize(m, LS.__msgtype__))
 
 
 def test_odd_bag_readings_tf_odometry_and_mount(tmp_path):
@@ -229,3 +251,29 @@ def test_recorder_shapes_read_the_same_scans(tmp_path, shape):
         np.testing.assert_allclose(a.odom, b.odom, atol=1e-9)
         assert np.array_equal(np.isnan(a.ranges), np.isnan(b.ranges))
         np.testing.assert_array_equal(a.ranges[~np.isnan(a.ranges)], b.ranges[~np.isnan(b.ranges)])
+
+
+@pytest.mark.parametrize("shape", [{}, {"odom_topic": True}, {"with_static": False}, {"intensities": True}])
+def test_ros1_recorder_shapes_read_as_the_ros2_bag(tmp_path, shape):
+    """ROS 1 .bag files in the shapes rosbag record makes (written by rosbags' ROS 1 writer, not by rbpf):
+    scans with odometry on /tf and the mount on /tf_static; odometry on a topic without /tf; /tf without
+    /tf_static (the mount then from --laserPose, said in a note); scans with intensities. Each reads as the
+    same bag written for ROS 2."""
+    _handmade_bag(tmp_path / "two", **shape)
+    _handmade_bag(tmp_path / "one.bag", ros1=True, **shape)
+    want, got = open_log(tmp_path / "two"), open_log(tmp_path / "one.bag")
+    same_scans(list(got), list(want), odom_atol=1e-9)
+    assert got.notes == want.notes
+
+
+def test_ros1_bag_of_scans_rosout_and_diagnostics_runs_without_odometry(tmp_path, capsys):
+    """A ROS 1 bag with /scan, /rosout and /diagnostics only (no odometry, no tf): the run says so and runs
+    with --odometry none; rbpf map stops with that advice; no traceback."""
+    _handmade_bag(tmp_path / "b.bag", ros1=True, scans_only=True, diagnostics=True)
+    assert main(["map", str(tmp_path / "b.bag"), "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err
+    assert "no odometry" in err and "--odometry none" in err and "Traceback" not in err
+    scans = list(open_log(tmp_path / "b.bag", needs_odometry=False))
+    assert [s.stamp_str for s in scans] == ["100.250000", "100.550000", "100.850000"]
+    assert main(["run", str(tmp_path / "b.bag"), "--out", str(tmp_path / "r"), "--particles", "2"]) == 0
+    assert "--odometry none" in capsys.readouterr().err
