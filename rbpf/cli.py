@@ -8,11 +8,7 @@ import json
 import os
 import sys
 
-from rbpf.errors import RbpfError
-
-
-class UsageError(RbpfError):
-    pass
+from rbpf.errors import RbpfError, UsageError
 
 
 def _config_options(p: argparse.ArgumentParser, groups=None) -> None:
@@ -195,6 +191,28 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_localize(args) -> int:
+    from rbpf.localize import SPREAD, LocalizeJob, parse_pose
+    from rbpf.progress import compile_notice
+
+    compile_notice(_shown())
+    cfg = _config_from(args)
+    start = parse_pose(args.initialPose, "--initialPose") if args.initialPose else None
+    spread = parse_pose(args.initialSpread, "--initialSpread") if args.initialSpread else SPREAD
+    m = LocalizeJob(args.log, args.map, args.out, cfg, initial_pose=start, spread=spread,
+                    skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
+    _report_skipped(m)
+    for n in m["notes"]:
+        _note(n)
+    if m["warning"]:
+        print(f"warning: {m['warning']}", file=sys.stderr)
+    c = m["converged"]
+    when = f"converged at update {c['update']}" if c["update"] is not None else "did not converge"
+    _done(f"localize: {m['scans']} scans, {m['updates']} updates, {when}, {100 * m['endpoint_agreement']:.0f} % "
+          f"of end points on the map's walls, {m['wall_s']:.1f} s -> {args.out}")
+    return 0 if m["warning"] is None else 3
+
+
 def cmd_convert(args) -> int:
     from rbpf.convert import convert
 
@@ -295,6 +313,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leave out the third map, kiss-icp scan matching alone (rbpf odometry)")
     _config_options(s)
     s.set_defaults(func=cmd_compare)
+
+    s = sub.add_parser("localize", help="Monte Carlo localization of a log on a fixed map (map_server YAML + PGM)")
+    _common_log(s)
+    s.add_argument("--map", required=True, metavar="MAP.yaml", help="the map: map_server YAML and its PGM image")
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--initialPose", metavar="x,y,theta",
+                   help="the first scan's pose in the map's frame (default: its odometry pose, as in an rbpf "
+                        "run of the same log)")
+    s.add_argument("--initialSpread", metavar="sx,sy,stheta",
+                   help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
+    _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))
+    s.set_defaults(func=cmd_localize)
 
     s = sub.add_parser("map", help="mapping with known poses (raw odometry or a trajectory file)")
     _common_log(s)

@@ -32,3 +32,7 @@ class ConfigError(RbpfError):
 
 class OutputError(RbpfError):
     """An output that cannot be written."""
+
+
+class UsageError(RbpfError):
+    """Options that do not go together, or a value of the wrong form."""

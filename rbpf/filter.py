@@ -160,15 +160,24 @@ def proposal_offsets(cfg) -> np.ndarray:
 class ParticleFilter:
     """N particles: poses, log weights, accumulated log weights, path nodes, copy-on-write maps."""
 
-    def __init__(self, cfg, model: SensorModel, rng: np.random.Generator):
+    def __init__(self, cfg, model: SensorModel, rng: np.random.Generator, fixed_map: GridSet | None = None):
+        """``fixed_map``: a GridSet of one map that every particle matches against and none changes
+        (localization on a saved map, rbpf.localize); without it each particle builds its own."""
         self.cfg = cfg
         self.model = model
         self.rng = rng
         n = cfg.particles
-        # the particles' maps keep no log-odds: the filter reads only the counting model, the mean hit points
-        # and the cell states (5 bytes a cell instead of 9); the final map is re-integrated
-        self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
-                             occ_thr=cfg.fullnessThreshold)
+        self.mapping = fixed_map is None
+        if fixed_map is None:
+            # the particles' maps keep no log-odds: the filter reads only the counting model, the mean hit
+            # points and the cell states (5 bytes a cell instead of 9); the final map is re-integrated
+            self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
+                                 occ_thr=cfg.fullnessThreshold)
+        else:
+            if fixed_map.n_maps != 1:
+                raise ValueError("a fixed map is one map")
+            self.grids = fixed_map
+            fixed_map.fork(np.zeros(n, dtype=np.int64))      # every particle reads the one map's tiles
         self.poses = np.zeros((n, 3))
         self.logw = np.zeros(n)
         self.acc = np.zeros(n)
@@ -269,10 +278,11 @@ class ParticleFilter:
             _, which, inv = np.unique(idx, return_index=True, return_inverse=True)
             tm["resampling"] += time.perf_counter() - t4
             t4 = time.perf_counter()
-        integrate_scan(self.grids, which, self.poses[which], mount, scan.ranges, scan.angles, self.model,
-                       cfg.particleRays)
-        if resampled:
-            self.grids.adopt(which[inv])
+        if self.mapping:
+            integrate_scan(self.grids, which, self.poses[which], mount, scan.ranges, scan.angles, self.model,
+                           cfg.particleRays)
+            if resampled:
+                self.grids.adopt(which[inv])
         t5 = time.perf_counter()
         tm["mapping"] += t5 - t4
         if self.tree.size > self._prune_at:

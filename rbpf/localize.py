@@ -1,0 +1,187 @@
+"""``rbpf localize``: Monte Carlo localization of a log's scans on a fixed map (a map_server map).
+
+The filter of ``rbpf run`` with the map held fixed: the same odometry motion model, the same scan matching
+on the likelihood field and the same improved proposal where the match is good (plain motion sampling with
+its likelihood weight where it is not), resampling on Neff; no particle changes the map, so all of them
+share its tiles and an update costs the matching alone. The particles start round ``initial_pose`` (the
+first scan's pose in the map's frame). Every scan's pose is then the best particle's at the last update
+composed with the odometry since, matched once more against the map (as ``rbpf run``'s refinement does).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from rbpf.config import Config
+from rbpf.errors import InputError
+from rbpf.finalmap import compose_trajectory, refine_trajectory
+from rbpf.logs import open_log
+from rbpf.odometry import odometry_stream
+from rbpf.prediction import Gate, OdometryJumps
+from rbpf.prepare import effective_config, measured_lag, progress_bar, resolve_log, sensor_model
+from rbpf.report import lag_report
+from rbpf.scanstore import ScanCache
+
+SPREAD = (0.1, 0.1, 0.05)     # default spread of the initial particles round the given pose (m, m, rad)
+CONVERGED_M = 0.1             # the particles have converged when their positions' spread is under this
+# the scans and the map disagree (another building, a wrong initial pose) where fewer than this share of the
+# scans' end points, at the poses found, land on the map's walls (within a cell): a scan of the building the
+# map shows, matched, puts most of them there; one of another building, wherever it is placed, few
+ON_WALLS = 0.5
+
+
+def parse_pose(text: str, what: str) -> np.ndarray:
+    """'x,y,theta' -> array; a usage error naming ``what`` otherwise."""
+    from rbpf.errors import UsageError
+
+    try:
+        v = np.array([float(x) for x in str(text).split(",")], dtype=np.float64)
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise UsageError(f"{what} {text!r}: expected three numbers x,y,theta")
+    return v
+
+
+def spread_of(poses: np.ndarray, w: np.ndarray) -> float:
+    """The weighted standard deviation of the particles' positions (m)."""
+    mu = (w[:, None] * poses[:, :2]).sum(axis=0)
+    d = poses[:, :2] - mu
+    return float(np.sqrt((w * (d * d).sum(axis=1)).sum()))
+
+
+class LocalizeJob:
+    def __init__(self, log, map_yaml, out_dir, cfg: Config, initial_pose=None, spread=SPREAD,
+                 skip_bad_lines=False, progress: bool | None = None):
+        self.log = resolve_log(log)
+        self.map_yaml = os.fspath(map_yaml)
+        self.out_dir = out_dir
+        self.cfg = cfg
+        self.initial_pose = None if initial_pose is None else np.asarray(initial_pose, dtype=np.float64)
+        self.spread = np.asarray(spread, dtype=np.float64)
+        if self.spread.shape != (3,) or (self.spread < 0).any():
+            raise InputError(f"initial spread {spread!r}: expected three numbers >= 0")
+        self.skip_bad_lines = skip_bad_lines
+        self.progress = progress
+        self.notes = []
+
+    def run(self) -> dict:
+        from rbpf.outputs import output_dir
+
+        with output_dir(self.out_dir):
+            return self._run()
+
+    def _map(self):
+        from rbpf.mapfile import grid_from_map, read_map_file
+
+        prob, origin, res = read_map_file(self.map_yaml)
+        try:
+            grid = grid_from_map(prob, origin, res, self.cfg.fullnessThreshold)
+        except InputError as e:
+            raise InputError(f"{self.map_yaml}: {e}") from None
+        return prob, origin, res, grid
+
+    def _run(self) -> dict:
+        from rbpf.filter import ParticleFilter
+        from rbpf.outputs import write_json, write_text, write_trajectory
+
+        t0 = time.perf_counter()
+        prob, origin, res, grid = self._map()
+        # the matcher works on the map's cells
+        cfg = effective_config(self.cfg.replace(delta=res), self.log, self.skip_bad_lines, self.notes)
+        cfg, lag = measured_lag(cfg, self.log, self.skip_bad_lines)
+        self.cfg = cfg
+        rng = np.random.default_rng(cfg.seed)
+        pf = ParticleFilter(cfg, sensor_model(cfg), rng, fixed_map=grid)
+        raw = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **cfg.source_options())
+        if cfg.odomLag and cfg.uses_wheels:
+            from rbpf.lag import LaggedOdometry
+
+            raw = LaggedOdometry(raw, cfg.odomLag)         # the wheels' clock set to the laser's
+        reader = odometry_stream(raw, cfg)
+        gate, jumps = Gate(cfg), OdometryJumps(cfg.odomJump)
+        bar = progress_bar("localize", self.log, cfg, self.progress)
+        stamps, odom, cache = [], [], ScanCache()
+        spreads, neffs, matched, scores = [], [], [], []
+        for k, scan in enumerate(reader):
+            scan = jumps(scan, k)
+            if gate(scan):
+                if pf.last_odom is None:
+                    self._place(pf, scan, rng)
+                info = pf.update(scan, k)
+                w = info["weights"]
+                spreads.append(spread_of(pf.poses, w))
+                neffs.append(info["neff"])
+                matched.append(float(np.mean(info["matched"])))
+                scores.append(float(np.mean(info["score"])))
+            stamps.append(scan.stamp_str)
+            odom.append(scan.odom)
+            cache.add(scan)
+            bar.update(k + 1, updates=pf.updates)
+        bar.close()
+        if pf.updates == 0:
+            raise InputError(f"{self.log}: no scan to localize")
+        t_filter = time.perf_counter() - t0
+        odom = np.array(odom)
+        upd_scans, upd_poses = pf.tree.path(pf.nodes[pf.best()])
+        online = compose_trajectory(upd_scans, upd_poses, odom)
+        write_trajectory(self.out_dir, stamps, online, name="trajectory.online")
+        t1 = time.perf_counter()
+        traj = refine_trajectory(grid, self.log if cache.full else cache.items, online, cfg, sensor_model(cfg),
+                                 self.skip_bad_lines)
+        write_trajectory(self.out_dir, stamps, traj)
+        t_refine = time.perf_counter() - t1
+        write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
+        metrics = self._metrics(pf, stamps, spreads, neffs, matched, scores, lag, traj, prob, origin, res)
+        metrics["stages_s"] = {"filter": t_filter, "refine": t_refine, **{k: float(v) for k, v in pf.times.items()}}
+        metrics["wall_s"] = time.perf_counter() - t0
+        metrics["seconds_per_scan"] = metrics["wall_s"] / max(len(stamps), 1)
+        write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
+        return metrics
+
+    def _place(self, pf, scan, rng) -> None:
+        """The particles round the initial pose (particle 0 on it), the first scan's odometry as the last."""
+        start = self.initial_pose
+        if start is None:
+            start = np.asarray(scan.odom, dtype=np.float64)
+            self.notes.append("no --initialPose: the first scan is placed at its odometry pose (the frame of an "
+                              "rbpf run of the same log)")
+        noise = rng.standard_normal((pf.n, 3)) * self.spread
+        noise[0] = 0.0
+        pf.poses = start[None, :] + noise
+        pf.last_odom = np.asarray(scan.odom, dtype=np.float64).copy()
+
+    def _metrics(self, pf, stamps, spreads, neffs, matched, scores, lag, traj, prob, origin, res) -> dict:
+        spreads = np.array(spreads)
+        under = np.nonzero(spreads < CONVERGED_M)[0]
+        # converged from the first update after which the spread stays under CONVERGED_M
+        stays = None
+        if under.size and spreads[-1] < CONVERGED_M:
+            above = np.nonzero(spreads >= CONVERGED_M)[0]
+            stays = int(above[-1] + 1) if above.size else 0
+        from rbpf.compare import endpoint_agreement
+
+        share = float(np.mean(matched))
+        on_walls = endpoint_agreement(self.log, stamps, traj, prob, origin, res, self.cfg, self.skip_bad_lines)
+        warning = None
+        if on_walls < ON_WALLS:
+            warning = (f"only {100 * on_walls:.0f} % of the scans' end points land on the map's walls: the log and "
+                       f"the map {self.map_yaml} do not match (another building, or a wrong initial pose)")
+        elif stays is None:
+            warning = f"the particles did not converge (their spread ends at {spreads[-1]:.2f} m)"
+        x0, y0 = origin
+        inside = ((traj[:, 0] >= x0) & (traj[:, 0] < x0 + prob.shape[1] * res)
+                  & (traj[:, 1] >= y0) & (traj[:, 1] < y0 + prob.shape[0] * res))
+        return {"log": self.log, "map": self.map_yaml, "scans": len(stamps), "updates": pf.updates,
+                "resamplings": pf.resamplings, "particles": pf.n,
+                "converged": {"update": stays, "threshold_m": CONVERGED_M,
+                              "spread_m": {"first": float(spreads[0]), "last": float(spreads[-1]),
+                                           "max": float(spreads.max())}},
+                "matched_share": share, "endpoint_agreement": on_walls, "mean_match_score": float(np.mean(scores)),
+                "neff": {"mean": float(np.mean(neffs)), "min": float(np.min(neffs))},
+                "scans_inside_map": float(np.mean(inside)), "odometry_lag": lag_report(self.cfg, lag),
+                "notes": self.notes,
+                "warning": warning}

@@ -1,0 +1,137 @@
+"""rbpf localize: Monte Carlo localization on a fixed map_server map."""
+
+import numpy as np
+import pytest
+
+from rbpf.accuracy import evaluate_files
+from rbpf.cli import main
+from rbpf.errors import InputError
+from rbpf.mapfile import grid_from_map, read_map_file
+from rbpf.outputs import read_trajectory
+
+
+def _first_truth(sim):
+    return ",".join((sim / "ground_truth.txt").read_text().split()[1:4])
+
+
+def test_localizes_a_drifting_log_on_a_map_another_tool_made(sim_drift, tmp_path, capsys):
+    """The simulator's ground-truth map (a plain map_server PGM + YAML, no rbpf state) and the drifting
+    log, given its first pose: every scan localized to centimetres, where the odometry is off by metres."""
+    out = tmp_path / "loc"
+    assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(sim_drift / "ground_truth_map.yaml"),
+                 "--out", str(out), "--initialPose", _first_truth(sim_drift), "--particles", "15"]) == 0
+    assert "converged at update" in capsys.readouterr().out
+    est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
+    assert main(["map", str(sim_drift / "sim.clf"), "--out", str(tmp_path / "odo"), "-q"]) == 0
+    odo = evaluate_files(tmp_path / "odo" / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["matched"] == odo["matched"] > 0
+    assert est["trans_mean"] < 0.04 and est["trans_mean"] < odo["trans_mean"] / 10
+    assert est["rot_mean"] < 0.5
+    stamps, poses = read_trajectory(out / "trajectory.txt")
+    truth = np.loadtxt(sim_drift / "ground_truth.txt")
+    assert len(stamps) == truth.shape[0]
+    assert np.median(np.hypot(*(poses[:, :2] - truth[:, 1:3]).T)) < 0.05      # in the map's own frame
+    import json
+
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["warning"] is None and m["converged"]["update"] is not None and m["endpoint_agreement"] > 0.9
+    assert m["scans"] == len(stamps) and 0 < m["updates"] < m["scans"]
+
+
+def test_a_map_of_another_building_is_reported(sim_drift, tmp_path, capsys):
+    from rbpf.sim import SimConfig, simulate
+
+    simulate(tmp_path / "hall", SimConfig(seed=5, loops=1, world="hall"))
+    assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(tmp_path / "hall" / "ground_truth_map.yaml"),
+                 "--out", str(tmp_path / "loc"), "--initialPose", _first_truth(sim_drift), "--particles", "5"]) == 3
+    err = capsys.readouterr().err
+    assert "do not match" in err and "Traceback" not in err
+
+
+def _write_map(d, pixels, yaml_extra="", magic="P5", comment=True):
+    h, w = pixels.shape
+    head = f"{magic}\n" + ("# made by hand\n" if comment else "") + f"{w} {h}\n255\n"
+    if magic == "P5":
+        (d / "m.pgm").write_bytes(head.encode() + pixels.astype(np.uint8).tobytes())
+    else:
+        (d / "m.pgm").write_text(head + "\n".join(" ".join(str(v) for v in row) for row in pixels) + "\n")
+    (d / "m.yaml").write_text(f"image: m.pgm\nresolution: 0.1\norigin: [1.0, -2.0, 0.0]\n{yaml_extra}")
+    return d / "m.yaml"
+
+
+@pytest.mark.parametrize("magic", ["P5", "P2"])
+def test_map_server_maps_read_by_their_convention(tmp_path, magic):
+    """Pixel v means occupancy (255 - v) / 255 (negate 0; v / 255 with negate 1); trinary: occupied above
+    occupied_thresh, free below free_thresh, unknown between; the image's top row is the highest y."""
+    px = np.array([[0, 254, 205], [100, 250, 10]])            # top row first
+    prob, origin, res = read_map_file(_write_map(tmp_path, px, magic=magic))
+    assert origin == (1.0, -2.0) and res == 0.1
+    # row 0 = lowest y = the image's last row; 100 -> 0.61 and 205 -> 0.196 are neither occupied nor free
+    want = np.array([[np.nan, 0.0, 1.0], [1.0, 0.0, np.nan]], dtype=np.float32)
+    np.testing.assert_array_equal(prob, want)
+    neg, _, _ = read_map_file(_write_map(tmp_path, px, "negate: 1\n", magic=magic))
+    np.testing.assert_array_equal(neg, np.array([[np.nan, 1.0, 0.0], [0.0, 1.0, 1.0]], dtype=np.float32))
+    scale, _, _ = read_map_file(_write_map(tmp_path, px, "mode: scale\n", magic=magic))
+    np.testing.assert_allclose(scale, (255.0 - np.array([[100, 250, 10], [0, 254, np.nan]])) / 255.0, rtol=1e-6)
+
+
+def test_bad_map_files_name_the_field(tmp_path):
+    _write_map(tmp_path, np.zeros((2, 2)))
+    (tmp_path / "bad.yaml").write_text("image: m.pgm\nresolution: 0.1\norigin: [1.0, 2.0]\n")
+    with pytest.raises(InputError, match=r"bad.yaml:3: field 'origin'"):
+        read_map_file(tmp_path / "bad.yaml")
+    (tmp_path / "bad.yaml").write_text("image: m.pgm\nresolution: fine\norigin: [0, 0, 0]\n")
+    with pytest.raises(InputError, match=r"bad.yaml:2: field 'resolution': not a number"):
+        read_map_file(tmp_path / "bad.yaml")
+    (tmp_path / "bad.yaml").write_text("image: none.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n")
+    with pytest.raises(InputError, match="none.pgm: cannot open the map image"):
+        read_map_file(tmp_path / "bad.yaml")
+    (tmp_path / "m.pgm").write_bytes(b"P5\n4 4\n255\n" + bytes(3))
+    with pytest.raises(InputError, match="3 bytes of pixels, 16 expected"):
+        read_map_file(tmp_path / "m.yaml")
+
+
+def test_grid_from_map_holds_the_cells_and_their_centres(tmp_path):
+    """The matcher's grid of a map: an occupied cell is a hit with its mean hit point at the map cell's
+    centre, even where the map's origin is off rbpf's cell lattice; a free cell a visit; unknown nothing."""
+    from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS
+
+    rng = np.random.default_rng(0)
+    prob = rng.choice(np.array([0.0, 1.0, np.nan], dtype=np.float32), size=(40, 70), p=[0.6, 0.2, 0.2])
+    res = 0.05
+    origin = (-1.0 + 0.3 * res, 2.0 + 0.6 * res)               # off the lattice by 0.3 / 0.6 of a cell
+    g = grid_from_map(prob, origin, res, occ_thr=0.1)
+    for r in range(0, 40, 7):
+        for c in range(0, 70, 9):
+            x, y = origin[0] + (c + 0.5) * res, origin[1] + (r + 0.5) * res
+            i, j = int(np.floor(x / res)), int(np.floor(y / res))
+            cell = {ch: g.window(0, i, j, 1, 1, ch)[0, 0] for ch in (HITS, VISITS, MX, MY)}
+            if np.isnan(prob[r, c]):
+                assert cell[VISITS] == 0
+            elif prob[r, c] == 0.0:
+                assert cell[VISITS] == 1 and cell[HITS] == 0
+            else:
+                assert cell[VISITS] == 1 and cell[HITS] == 1
+                assert abs((i + cell[MX] / QSCALE) * res - x) <= res / QSCALE
+                assert abs((j + cell[MY] / QSCALE) * res - y) <= res / QSCALE
+
+
+def test_the_fixed_map_is_shared_and_never_written(sim_drift):
+    """A filter on a fixed map: every particle reads the one map's tiles, and updates leave them as they were."""
+    from rbpf.config import Config
+    from rbpf.filter import ParticleFilter
+    from rbpf.logs import open_log
+    from rbpf.mapper import SensorModel
+
+    prob, origin, res = read_map_file(sim_drift / "ground_truth_map.yaml")
+    g = grid_from_map(prob, origin, res, occ_thr=0.1)
+    before, tiles = g.pool.copy(), g.tiles_in_use
+    cfg = Config(particles=4, delta=res)
+    pf = ParticleFilter(cfg, SensorModel(max_range=81.9, max_urange=22.0), np.random.default_rng(0), fixed_map=g)
+    assert g.n_maps == 4 and (g.tables == g.tables[0]).all()
+    for k, scan in enumerate(open_log(sim_drift / "sim.clf")):
+        if k % 10 == 0:
+            pf.update(scan, k)
+        if k > 60:
+            break
+    assert pf.updates == 7 and g.tiles_in_use == tiles and np.array_equal(g.pool, before)
