@@ -200,7 +200,7 @@ def cmd_localize(args) -> int:
     start = parse_pose(args.initialPose, "--initialPose") if args.initialPose else None
     spread = parse_pose(args.initialSpread, "--initialSpread") if args.initialSpread else SPREAD
     m = LocalizeJob(args.log, args.map, args.out, cfg, initial_pose=start, spread=spread,
-                    skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
+                    global_search=args.global_search, skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
     _report_skipped(m)
     for n in m["notes"]:
         _note(n)
@@ -314,17 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     _config_options(s)
     s.set_defaults(func=cmd_compare)
 
-    s = sub.add_parser("localize", help="Monte Carlo localization of a log on a fixed map (map_server YAML + PGM)")
-    _common_log(s)
-    s.add_argument("--map", required=True, metavar="MAP.yaml", help="the map: map_server YAML and its PGM image")
-    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    s.add_argument("--initialPose", metavar="x,y,theta",
-                   help="the first scan's pose in the map's frame (default: its odometry pose, as in an rbpf "
-                        "run of the same log)")
-    s.add_argument("--initialSpread", metavar="sx,sy,stheta",
-                   help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
-    _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))
-    s.set_defaults(func=cmd_localize)
+    _localize_parser(sub)
 
     s = sub.add_parser("map", help="mapping with known poses (raw odometry or a trajectory file)")
     _common_log(s)
@@ -369,6 +359,23 @@ def _viz_options(s) -> None:
     g.add_argument("--viz-map-every", type=int, default=25, metavar="N", help="log the maps every N updates (25)")
     g.add_argument("--viz-map-px", type=int, default=512, metavar="PX",
                    help="longest side of a logged map image in pixels; larger maps are max-pooled (512)")
+
+
+def _localize_parser(sub) -> None:
+    s = sub.add_parser("localize", help="Monte Carlo localization of a log on a fixed map (map_server YAML + PGM)")
+    _common_log(s)
+    s.add_argument("--map", required=True, metavar="MAP.yaml", help="the map: map_server YAML and its PGM image")
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--initialPose", metavar="x,y,theta",
+                   help="the first scan's pose in the map's frame (default: its odometry pose, as in an rbpf "
+                        "run of the same log)")
+    s.add_argument("--global", dest="global_search", action="store_true",
+                   help="no initial pose: search the whole map for the first scan's best places and let the "
+                        "particles converge as the robot moves")
+    s.add_argument("--initialSpread", metavar="sx,sy,stheta",
+                   help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
+    _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))
+    s.set_defaults(func=cmd_localize)
 
 
 def _simulate_parser(sub) -> None:

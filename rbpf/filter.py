@@ -200,6 +200,22 @@ class ParticleFilter:
     def n(self) -> int:
         return self.poses.shape[0]
 
+    def resize(self, n: int, cfg=None) -> None:
+        """``n`` particles drawn from the present ones by their weights (systematic resampling), weights
+        reset; ``cfg`` (its ``particles`` = n), the configuration from then on. Global localization starts
+        with many particles and goes on with few once they agree."""
+        w = normalized(self.logw, 1.0 / (self.cfg.ogain * TEMPER_PARTICLES))
+        idx = systematic(w, self.rng, n)
+        self.grids.fork(idx)
+        self.poses = self.poses[idx]
+        self.nodes = self.nodes[idx]
+        self.acc = self.acc[idx]
+        self.logw = np.zeros(n)
+        self._all = np.arange(n, dtype=np.int64)
+        if cfg is not None:
+            self.cfg = cfg
+        self.resamplings += 1
+
     def best(self) -> int:
         return int(np.argmax(self.acc))
 
@@ -225,11 +241,8 @@ class ParticleFilter:
         else:
             t0 = time.perf_counter()
             mm = motion.MODELS[cfg.motionModel]
-            if increments is None:
-                inc = np.empty((self.n, 3))
-                inc[:] = motion.increment(self.last_odom, scan.odom, mm)
-            else:
-                inc = np.ascontiguousarray(increments, dtype=np.float64)
+            inc = (np.tile(np.asarray(motion.increment(self.last_odom, scan.odom, mm), dtype=np.float64), (self.n, 1))
+                   if increments is None else np.ascontiguousarray(increments, dtype=np.float64))
             noise = self.rng.standard_normal((self.n, 3))
             gauss = self.rng.standard_normal((self.n, 3))
             moved = motion.sample_each(self.poses, inc, noise, cfg.srr, cfg.srt, cfg.str, cfg.stt, mm, *self.floors)
@@ -281,7 +294,7 @@ class ParticleFilter:
         if self.mapping:
             integrate_scan(self.grids, which, self.poses[which], mount, scan.ranges, scan.angles, self.model,
                            cfg.particleRays)
-            if resampled:
+            if resampled:   # the copies of each parent take the map its first copy has just updated
                 self.grids.adopt(which[inv])
         t5 = time.perf_counter()
         tm["mapping"] += t5 - t4

@@ -10,6 +10,7 @@ composed with the odometry since, matched once more against the map (as ``rbpf r
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -26,6 +27,12 @@ from rbpf.report import lag_report
 from rbpf.scanstore import ScanCache
 
 SPREAD = (0.1, 0.1, 0.05)     # default spread of the initial particles round the given pose (m, m, rad)
+# global localization (no initial pose): the first scan's PLACES best separated poses anywhere in the map,
+# found by branch and bound on a likelihood grid of GLOBAL_RES cells (GLOBAL_SIGMA wide) with the scan's
+# points within GLOBAL_REACH, PER_PLACE particles round each; once the particles agree (their spread under
+# CONVERGED_M) the filter goes on with ``particles`` of them
+PLACES, PER_PLACE = 50, 4
+GLOBAL_RES, GLOBAL_SIGMA, GLOBAL_REACH = 0.1, 0.15, 12.0
 CONVERGED_M = 0.1             # the particles have converged when their positions' spread is under this
 # the scans and the map disagree (another building, a wrong initial pose) where fewer than this share of the
 # scans' end points, at the poses found, land on the map's walls (within a cell): a scan of the building the
@@ -55,7 +62,7 @@ def spread_of(poses: np.ndarray, w: np.ndarray) -> float:
 
 class LocalizeJob:
     def __init__(self, log, map_yaml, out_dir, cfg: Config, initial_pose=None, spread=SPREAD,
-                 skip_bad_lines=False, progress: bool | None = None):
+                 global_search: bool = False, skip_bad_lines=False, progress: bool | None = None):
         self.log = resolve_log(log)
         self.map_yaml = os.fspath(map_yaml)
         self.out_dir = out_dir
@@ -66,7 +73,12 @@ class LocalizeJob:
             raise InputError(f"initial spread {spread!r}: expected three numbers >= 0")
         self.skip_bad_lines = skip_bad_lines
         self.progress = progress
+        self.global_search = bool(global_search)
+        if self.global_search and self.initial_pose is not None:
+            raise InputError("--global searches the whole map: give it or --initialPose, not both")
         self.notes = []
+        self.places = 0
+        self.converged_scan = None
 
     def run(self) -> dict:
         from rbpf.outputs import output_dir
@@ -95,7 +107,9 @@ class LocalizeJob:
         cfg, lag = measured_lag(cfg, self.log, self.skip_bad_lines)
         self.cfg = cfg
         rng = np.random.default_rng(cfg.seed)
-        pf = ParticleFilter(cfg, sensor_model(cfg), rng, fixed_map=grid)
+        start_cfg = cfg.replace(particles=PLACES * PER_PLACE) if self.global_search else cfg
+        pf = ParticleFilter(start_cfg, sensor_model(cfg), rng, fixed_map=grid)
+        self.prob, self.origin, self.res = prob, origin, res
         raw = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **cfg.source_options())
         if cfg.odomLag and cfg.uses_wheels:
             from rbpf.lag import LaggedOdometry
@@ -114,6 +128,10 @@ class LocalizeJob:
                 info = pf.update(scan, k)
                 w = info["weights"]
                 spreads.append(spread_of(pf.poses, w))
+                if self.converged_scan is None and spreads[-1] < CONVERGED_M:
+                    self.converged_scan = k
+                    if pf.n != cfg.particles:
+                        pf.resize(cfg.particles, cfg)
                 neffs.append(info["neff"])
                 matched.append(float(np.mean(info["matched"])))
                 scores.append(float(np.mean(info["score"])))
@@ -142,8 +160,43 @@ class LocalizeJob:
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
 
+    def _places(self, scan) -> np.ndarray:
+        """The first scan's best separated poses anywhere in the map (global localization)."""
+        from rbpf.poses import compose
+        from scanmatch.correlative import build_pyramid
+        from scanmatch.globalsearch import best_places
+
+        prob = self.prob
+        rows, cols = np.nonzero(np.nan_to_num(prob, nan=0.0) > 0.5)
+        walls = np.c_[self.origin[0] + (cols + 0.5) * self.res, self.origin[1] + (rows + 0.5) * self.res]
+        span = max(prob.shape) * self.res / GLOBAL_RES
+        pyr = build_pyramid(walls, GLOBAL_RES, GLOBAL_SIGMA, max(1, int(math.ceil(math.log2(max(span, 2.0))))))
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        ok = np.isfinite(r) & (r > 0) & (r < self.cfg.maxRange) & (r <= min(self.cfg.maxUrange, GLOBAL_REACH))
+        if ok.sum() < 10:
+            raise InputError(f"{self.log}: the first scan has {int(ok.sum())} readings within "
+                             f"{GLOBAL_REACH:g} m: too few to search the map with")
+        lx, ly, lt = compose(np.zeros(3), scan.laser_pose)
+        a = lt + np.asarray(scan.angles)[ok]
+        pts = np.c_[lx + r[ok] * np.cos(a), ly + r[ok] * np.sin(a)]
+        _, keep = np.unique(np.floor(pts / GLOBAL_RES).astype(np.int64), axis=0, return_index=True)
+        poses, _ = best_places(pyr, pts[np.sort(keep)], PLACES)
+        if poses.shape[0] == 0:
+            raise InputError(f"{self.log}: its first scan matches nowhere in the map {self.map_yaml}")
+        return poses
+
     def _place(self, pf, scan, rng) -> None:
-        """The particles round the initial pose (particle 0 on it), the first scan's odometry as the last."""
+        """The particles round the initial pose (particle 0 on it), or for global localization round the first
+        scan's best places; the first scan's odometry as the last."""
+        if self.global_search:
+            places = self._places(scan)
+            self.places = int(places.shape[0])
+            starts = places[np.arange(pf.n) % places.shape[0]]
+            noise = rng.standard_normal((pf.n, 3)) * self.spread
+            noise[:places.shape[0]] = 0.0
+            pf.poses = starts + noise
+            pf.last_odom = np.asarray(scan.odom, dtype=np.float64).copy()
+            return
         start = self.initial_pose
         if start is None:
             start = np.asarray(scan.odom, dtype=np.float64)
@@ -162,6 +215,8 @@ class LocalizeJob:
         if under.size and spreads[-1] < CONVERGED_M:
             above = np.nonzero(spreads >= CONVERGED_M)[0]
             stays = int(above[-1] + 1) if above.size else 0
+        first = None if self.converged_scan is None else {"scan": self.converged_scan,
+                                                           "stamp": stamps[self.converged_scan]}
         from rbpf.compare import endpoint_agreement
 
         share = float(np.mean(matched))
@@ -177,6 +232,7 @@ class LocalizeJob:
                   & (traj[:, 1] >= y0) & (traj[:, 1] < y0 + prob.shape[0] * res))
         return {"log": self.log, "map": self.map_yaml, "scans": len(stamps), "updates": pf.updates,
                 "resamplings": pf.resamplings, "particles": pf.n,
+                "global": {"places": self.places, "first_converged": first} if self.global_search else None,
                 "converged": {"update": stays, "threshold_m": CONVERGED_M,
                               "spread_m": {"first": float(spreads[0]), "last": float(spreads[-1]),
                                            "max": float(spreads.max())}},

@@ -16,9 +16,10 @@ def neff(w: np.ndarray) -> float:
     return float(1.0 / np.sum(w * w))
 
 
-def systematic(w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Systematic resampling: N parent indices, particle k copied floor or ceil of N w_k times."""
-    n = w.shape[0]
+def systematic(w: np.ndarray, rng: np.random.Generator, count: int | None = None) -> np.ndarray:
+    """Systematic resampling: ``count`` (default N) parent indices, particle k copied floor or ceil of
+    count w_k times."""
+    n = w.shape[0] if count is None else int(count)
     c = np.cumsum(w)
     c[-1] = 1.0
     u = (rng.random() + np.arange(n)) / n

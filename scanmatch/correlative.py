@@ -119,11 +119,10 @@ def _top_candidates(level, step, nb, wc, cis, cjs):
 
 
 @njit(cache=True)
-def branch_and_bound(levels, geo, pts, guess, window, min_score):
-    """The best pose of points ``pts`` (2, P) (their frame) in the map of ``levels`` within ``window``
-    (half-widths: cells of translation, angle steps; angle step; the coarsest level used) of ``guess``
-    (x, y, theta); ``geo`` = (x0, y0, res). Returns (x, y, theta, score); score -1 when nothing beats
-    ``min_score``."""
+def search_start(levels, geo, pts, guess, window, min_score):
+    """The start of a search of :func:`branch_and_bound`'s form: each angle's cells of the points at the
+    guess (cis, cjs: (angles, P)), and the stack (level, angle, di, dj, bound arrays and its size) holding the
+    coarsest level's blocks that beat ``min_score``, the best on top."""
     x0, y0, res = geo[0], geo[1], geo[2]
     wc = int(window[0])
     na = int(window[1])
@@ -146,11 +145,10 @@ def branch_and_bound(levels, geo, pts, guess, window, min_score):
     st_j = np.empty(cap, dtype=np.int64)
     st_s = np.empty(cap)
     # the top level's candidates, pushed worst first so the best is popped first
-    m = nangles * nb * nb
     sc, ca, cdi, cdj = _top_candidates(levels[top], step, nb, wc, cis, cjs)
     order = np.argsort(sc)
     sp = 0
-    for r in range(m):
+    for r in range(sc.shape[0]):
         o = order[r]
         if sc[o] > min_score:
             st_l[sp] = top
@@ -159,11 +157,54 @@ def branch_and_bound(levels, geo, pts, guess, window, min_score):
             st_j[sp] = cdj[o]
             st_s[sp] = sc[o]
             sp += 1
+    return cis, cjs, st_l, st_a, st_i, st_j, st_s, sp
+
+
+@njit(cache=True)
+def push_children(levels, lv, a, di, dj, cells, bar, wc, stack, work, sp):
+    """Push the four children (level ``lv`` - 1) of block (lv, angle a, di, dj) whose bounds beat ``bar``
+    and that start inside the window, the best last (popped first); ``cells``: (cis, cjs) of
+    :func:`search_start`, ``stack``: its five arrays, ``work``: three arrays of 4 (float, int, int). Returns
+    the stack's new size."""
+    cis, cjs = cells
+    st_l, st_a, st_i, st_j, st_s = stack
+    csc, cdi4, cdj4 = work
+    half = 1 << (lv - 1)
+    k = 0
+    for oi in range(2):
+        for oj in range(2):
+            cdi4[k] = di + oi * half
+            cdj4[k] = dj + oj * half
+            csc[k] = _block_score(levels[lv - 1], half, cis[a], cjs[a], cdi4[k], cdj4[k])
+            k += 1
+    co = np.argsort(csc)
+    for r in range(4):
+        o = co[r]
+        if csc[o] > bar and cdi4[o] <= wc and cdj4[o] <= wc:
+            st_l[sp] = lv - 1
+            st_a[sp] = a
+            st_i[sp] = cdi4[o]
+            st_j[sp] = cdj4[o]
+            st_s[sp] = csc[o]
+            sp += 1
+    return sp
+
+
+@njit(cache=True)
+def branch_and_bound(levels, geo, pts, guess, window, min_score):
+    """The best pose of points ``pts`` (2, P) (their frame) in the map of ``levels`` within ``window``
+    (half-widths: cells of translation, angle steps; angle step; the coarsest level used) of ``guess``
+    (x, y, theta); ``geo`` = (x0, y0, res). Returns (x, y, theta, score); score -1 when nothing beats
+    ``min_score``."""
+    res = geo[2]
+    wc = int(window[0])
+    na = int(window[1])
+    da = window[2]
+    cis, cjs, st_l, st_a, st_i, st_j, st_s, sp = search_start(levels, geo, pts, guess, window, min_score)
     best = min_score
     bi_, bj_, ba = 0, 0, -1
-    csc = np.empty(4)
-    cdi4 = np.empty(4, dtype=np.int64)
-    cdj4 = np.empty(4, dtype=np.int64)
+    stack = (st_l, st_a, st_i, st_j, st_s)
+    work = (np.empty(4), np.empty(4, dtype=np.int64), np.empty(4, dtype=np.int64))
     while sp > 0:
         sp -= 1
         lv, a, di, dj, s = st_l[sp], st_a[sp], st_i[sp], st_j[sp], st_s[sp]
@@ -174,24 +215,7 @@ def branch_and_bound(levels, geo, pts, guess, window, min_score):
                 best = s
                 bi_, bj_, ba = di, dj, a
             continue
-        half = 1 << (lv - 1)
-        k = 0
-        for oi in range(2):
-            for oj in range(2):
-                cdi4[k] = di + oi * half
-                cdj4[k] = dj + oj * half
-                csc[k] = _block_score(levels[lv - 1], half, cis[a], cjs[a], cdi4[k], cdj4[k])
-                k += 1
-        co = np.argsort(csc)
-        for r in range(4):
-            o = co[r]
-            if csc[o] > best and cdi4[o] <= wc and cdj4[o] <= wc:
-                st_l[sp] = lv - 1
-                st_a[sp] = a
-                st_i[sp] = cdi4[o]
-                st_j[sp] = cdj4[o]
-                st_s[sp] = csc[o]
-                sp += 1
+        sp = push_children(levels, lv, a, di, dj, (cis, cjs), best, wc, stack, work, sp)
     if ba < 0:
         return guess[0], guess[1], guess[2], -1.0
     return guess[0] + bj_ * res, guess[1] + bi_ * res, guess[2] + (ba - na) * da, best

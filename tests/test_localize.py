@@ -135,3 +135,73 @@ def test_the_fixed_map_is_shared_and_never_written(sim_drift):
         if k > 60:
             break
     assert pf.updates == 7 and g.tiles_in_use == tiles and np.array_equal(g.pool, before)
+
+
+def test_global_localization_finds_the_start_and_says_where_it_converged(sim_drift, tmp_path):
+    """--global, no initial pose: the first scan's best places anywhere in the map, the particles round them
+    converge as the robot moves, and every scan (those before the convergence too, through the winning
+    particle's ancestry) lands where the ground truth has it."""
+    import json
+
+    out = tmp_path / "g"
+    assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(sim_drift / "ground_truth_map.yaml"),
+                 "--out", str(out), "--global", "--particles", "10", "-q"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["global"]["places"] > 1 and m["global"]["first_converged"]["scan"] < m["scans"] // 4
+    assert m["particles"] == 10 and m["warning"] is None
+    _, poses = read_trajectory(out / "trajectory.txt")
+    truth = np.loadtxt(sim_drift / "ground_truth.txt")
+    err = np.hypot(*(poses[:, :2] - truth[:, 1:3]).T)
+    assert np.percentile(err, 95) < 0.1
+
+
+def test_global_localization_on_another_building_reports_it(sim_drift, tmp_path, capsys):
+    from rbpf.sim import SimConfig, simulate
+
+    simulate(tmp_path / "hall", SimConfig(seed=5, loops=1, world="hall"))
+    assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(tmp_path / "hall" / "ground_truth_map.yaml"),
+                 "--out", str(tmp_path / "loc"), "--global", "--particles", "5"]) == 3
+    assert "do not match" in capsys.readouterr().err
+
+
+def test_top_poses_best_is_the_exhaustive_best():
+    """The global search's first place is the best of every pose of its window (each angle step, each cell),
+    scored one by one; every place's score is its pose's score; the places are apart."""
+    from scanmatch.correlative import build_pyramid, geometry, score_at
+    from scanmatch.globalsearch import top_poses
+
+    rng = np.random.default_rng(1)
+    # an L-shaped room and a pillar, points every 5 cm
+    t = np.arange(0, 4, 0.05)
+    walls = np.r_[np.c_[t, 0 * t], np.c_[0 * t, t], np.c_[t[:40], 0 * t[:40] + 2.0], np.c_[0 * t[:20] + 3, t[:20] + 1]]
+    pyr = build_pyramid(walls, 0.1, 0.15, 4)
+    truth = np.array([1.3, 0.9, 0.4])
+    c, s = np.cos(truth[2]), np.sin(truth[2])
+    local = (walls[rng.choice(len(walls), 60, replace=False)] - truth[:2]) @ np.array([[c, -s], [s, c]])
+    pts = np.ascontiguousarray(local.T)
+    guess = np.array([2.0, 1.5, 0.0])
+    window = np.array([12, 8, 0.05, 3])
+    poses, scores = top_poses(pyr.levels, geometry(pyr), pts, guess, window, 0.05, 5, 5, 3)
+    # every pose of the window, scored on the same cells as the search's (the points' cells at the guess,
+    # shifted by whole cells)
+    from scanmatch.correlative import _block_score, _point_cells
+
+    best, arg = -1.0, None
+    for a in range(-8, 9):
+        th = guess[2] + a * 0.05
+        ci, cj = np.empty(60, dtype=np.int64), np.empty(60, dtype=np.int64)
+        _point_cells(pts[0], pts[1], np.cos(th), np.sin(th), guess[0], guess[1], *geometry(pyr), ci, cj)
+        for di in range(-12, 13):
+            for dj in range(-12, 13):
+                v = _block_score(pyr.levels[0], 1, ci, cj, di, dj)
+                if v > best:
+                    best, arg = v, (guess[0] + dj * 0.1, guess[1] + di * 0.1, th)
+    assert scores[0] == pytest.approx(best) and np.allclose(poses[0], arg)
+    assert np.hypot(*(poses[0, :2] - truth[:2])) < 0.15
+    for p, v in zip(poses, scores):      # (score_at places the points anew: within a cell's rounding)
+        assert abs(v - score_at(pyr.levels[0], geometry(pyr), pts, *p)) < 0.1
+    assert (np.diff(scores) <= 0).all()
+    for i in range(len(poses)):
+        for j in range(i):
+            apart = np.abs(poses[i] - poses[j]) > np.array([0.5, 0.5, 0.15]) - 1e-9
+            assert apart.any()
