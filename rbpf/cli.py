@@ -192,15 +192,18 @@ def cmd_compare(args) -> int:
 
 
 def cmd_localize(args) -> int:
-    from rbpf.localize import SPREAD, LocalizeJob, parse_pose
+    from rbpf.localize import SPREAD, UPDATE, LocalizeJob, parse_pose
     from rbpf.progress import compile_notice
 
     compile_notice(_shown())
     cfg = _config_from(args)
+    if not args.config and args.cfg_linearUpdate is None and args.cfg_angularUpdate is None:
+        cfg = cfg.replace(linearUpdate=UPDATE[0], angularUpdate=UPDATE[1])
     start = parse_pose(args.initialPose, "--initialPose") if args.initialPose else None
     spread = parse_pose(args.initialSpread, "--initialSpread") if args.initialSpread else SPREAD
     m = LocalizeJob(args.log, args.map, args.out, cfg, initial_pose=start, spread=spread,
-                    global_search=args.global_search, skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
+                    global_search=args.global_search, min_particles=args.minParticles,
+                    max_particles=args.maxParticles, skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
     _report_skipped(m)
     for n in m["notes"]:
         _note(n)
@@ -362,6 +365,8 @@ def _viz_options(s) -> None:
 
 
 def _localize_parser(sub) -> None:
+    from rbpf.localize import MAX_PARTICLES, MIN_PARTICLES
+
     s = sub.add_parser("localize", help="Monte Carlo localization of a log on a fixed map (map_server YAML + PGM)")
     _common_log(s)
     s.add_argument("--map", required=True, metavar="MAP.yaml", help="the map: map_server YAML and its PGM image")
@@ -372,6 +377,10 @@ def _localize_parser(sub) -> None:
     s.add_argument("--global", dest="global_search", action="store_true",
                    help="no initial pose: search the whole map for the first scan's best places and let the "
                         "particles converge as the robot moves")
+    s.add_argument("--minParticles", type=int, default=MIN_PARTICLES, metavar="N",
+                   help=f"the fewest particles KLD sampling keeps [{MIN_PARTICLES}]")
+    s.add_argument("--maxParticles", type=int, default=MAX_PARTICLES, metavar="N",
+                   help=f"the most particles (--global starts with these) [{MAX_PARTICLES}]")
     s.add_argument("--initialSpread", metavar="sx,sy,stheta",
                    help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
     _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))

@@ -214,7 +214,6 @@ class ParticleFilter:
         self._all = np.arange(n, dtype=np.int64)
         if cfg is not None:
             self.cfg = cfg
-        self.resamplings += 1
 
     def best(self) -> int:
         return int(np.argmax(self.acc))

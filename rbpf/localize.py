@@ -29,11 +29,22 @@ from rbpf.scanstore import ScanCache
 SPREAD = (0.1, 0.1, 0.05)     # default spread of the initial particles round the given pose (m, m, rad)
 # global localization (no initial pose): the first scan's PLACES best separated poses anywhere in the map,
 # found by branch and bound on a likelihood grid of GLOBAL_RES cells (GLOBAL_SIGMA wide) with the scan's
-# points within GLOBAL_REACH, PER_PLACE particles round each; once the particles agree (their spread under
-# CONVERGED_M) the filter goes on with ``particles`` of them
-PLACES, PER_PLACE = 50, 4
+# points within GLOBAL_REACH, --maxParticles particles spread over them; KLD sampling then shrinks the set
+# as they come to agree
+PLACES = 50
+# KLD sampling (Fox 2003): after each resampling the particle count is the number that bounds, with
+# probability 1 - KLD_DELTA, the KL divergence between the particles and the posterior by KLD_EPSILON, given
+# the number k of histogram bins (KLD_BIN: x, y in metres, theta in radians) the particles occupy; between
+# --minParticles and --maxParticles
+KLD_EPSILON, KLD_Z = 0.05, 2.326          # z: the upper 1 - delta quantile of the normal, delta = 0.01
+KLD_BIN = (0.5, 0.5, math.radians(10.0))
+MIN_PARTICLES, MAX_PARTICLES = 30, 200    # 30: the filter's own count (rbpf run's proposal quality)
+# an update costs the matching alone here (no map to write), so updates come twice as often as GMapping's
+# default travel: every half metre or half radian, unless the configuration says otherwise
+UPDATE = (0.5, 0.5)
 GLOBAL_RES, GLOBAL_SIGMA, GLOBAL_REACH = 0.1, 0.15, 12.0
-CONVERGED_M = 0.1             # the particles have converged when their positions' spread is under this
+CONVERGED_M = 0.25            # converged: the particles' positions spread less than this (m): well under a room,
+                              # well over the spread of particles tracking one pose
 # the scans and the map disagree (another building, a wrong initial pose) where fewer than this share of the
 # scans' end points, at the poses found, land on the map's walls (within a cell): a scan of the building the
 # map shows, matched, puts most of them there; one of another building, wherever it is placed, few
@@ -53,6 +64,24 @@ def parse_pose(text: str, what: str) -> np.ndarray:
     return v
 
 
+def kld_count(poses: np.ndarray, lo: int, hi: int) -> int:
+    """Fox 2003's sample size for the bins ``poses`` occupy, clamped to [lo, hi]. The bins are centred on the
+    particles' mean pose, so that a cluster tighter than a bin (the improved proposal's usual posterior)
+    counts as one bin wherever it lies, not as two to four by where the bins' edges happen to cut it."""
+    from rbpf.poses import wrap
+
+    mean = np.r_[poses[:, :2].mean(axis=0), math.atan2(np.sin(poses[:, 2]).mean(), np.cos(poses[:, 2]).mean())]
+    d = np.c_[poses[:, :2] - mean[:2], wrap(poses[:, 2] - mean[2])]
+    size = np.asarray(KLD_BIN)
+    b = np.floor(d / size + 0.5).astype(np.int64)
+    k = np.unique(b, axis=0).shape[0]
+    if k <= 1:
+        return int(lo)
+    a = 2.0 / (9.0 * (k - 1))
+    n = (k - 1) / (2.0 * KLD_EPSILON) * (1.0 - a + math.sqrt(a) * KLD_Z) ** 3
+    return int(min(max(math.ceil(n), lo), hi))
+
+
 def spread_of(poses: np.ndarray, w: np.ndarray) -> float:
     """The weighted standard deviation of the particles' positions (m)."""
     mu = (w[:, None] * poses[:, :2]).sum(axis=0)
@@ -62,7 +91,8 @@ def spread_of(poses: np.ndarray, w: np.ndarray) -> float:
 
 class LocalizeJob:
     def __init__(self, log, map_yaml, out_dir, cfg: Config, initial_pose=None, spread=SPREAD,
-                 global_search: bool = False, skip_bad_lines=False, progress: bool | None = None):
+                 global_search: bool = False, min_particles: int = MIN_PARTICLES,
+                 max_particles: int = MAX_PARTICLES, skip_bad_lines=False, progress: bool | None = None):
         self.log = resolve_log(log)
         self.map_yaml = os.fspath(map_yaml)
         self.out_dir = out_dir
@@ -74,6 +104,10 @@ class LocalizeJob:
         self.skip_bad_lines = skip_bad_lines
         self.progress = progress
         self.global_search = bool(global_search)
+        self.bounds = (int(min_particles), int(max_particles))
+        if not 1 <= self.bounds[0] <= self.bounds[1]:
+            raise InputError(f"--minParticles {min_particles} / --maxParticles {max_particles}: need "
+                             f"1 <= min <= max")
         if self.global_search and self.initial_pose is not None:
             raise InputError("--global searches the whole map: give it or --initialPose, not both")
         self.notes = []
@@ -107,7 +141,9 @@ class LocalizeJob:
         cfg, lag = measured_lag(cfg, self.log, self.skip_bad_lines)
         self.cfg = cfg
         rng = np.random.default_rng(cfg.seed)
-        start_cfg = cfg.replace(particles=PLACES * PER_PLACE) if self.global_search else cfg
+        lo, hi = self.bounds
+        first = hi if self.global_search else min(max(cfg.particles, lo), hi)
+        start_cfg = cfg.replace(particles=first)
         pf = ParticleFilter(start_cfg, sensor_model(cfg), rng, fixed_map=grid)
         self.prob, self.origin, self.res = prob, origin, res
         raw = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **cfg.source_options())
@@ -119,7 +155,7 @@ class LocalizeJob:
         gate, jumps = Gate(cfg), OdometryJumps(cfg.odomJump)
         bar = progress_bar("localize", self.log, cfg, self.progress)
         stamps, odom, cache = [], [], ScanCache()
-        spreads, neffs, matched, scores = [], [], [], []
+        spreads, neffs, matched, scores, counts = [], [], [], [], []
         for k, scan in enumerate(reader):
             scan = jumps(scan, k)
             if gate(scan):
@@ -130,8 +166,11 @@ class LocalizeJob:
                 spreads.append(spread_of(pf.poses, w))
                 if self.converged_scan is None and spreads[-1] < CONVERGED_M:
                     self.converged_scan = k
-                    if pf.n != cfg.particles:
-                        pf.resize(cfg.particles, cfg)
+                if info["resampled"]:           # the weights are even: the count follows the particles' spread
+                    n = kld_count(pf.poses, lo, hi)
+                    if n != pf.n:
+                        pf.resize(n, cfg.replace(particles=n))
+                counts.append(pf.n)
                 neffs.append(info["neff"])
                 matched.append(float(np.mean(info["matched"])))
                 scores.append(float(np.mean(info["score"])))
@@ -154,6 +193,9 @@ class LocalizeJob:
         t_refine = time.perf_counter() - t1
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
         metrics = self._metrics(pf, stamps, spreads, neffs, matched, scores, lag, traj, prob, origin, res)
+        metrics["particle_counts"] = {"first": counts[0], "last": counts[-1], "min": min(counts),
+                                      "max": max(counts), "mean": float(np.mean(counts)),
+                                      "bounds": list(self.bounds)}
         metrics["stages_s"] = {"filter": t_filter, "refine": t_refine, **{k: float(v) for k, v in pf.times.items()}}
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["seconds_per_scan"] = metrics["wall_s"] / max(len(stamps), 1)

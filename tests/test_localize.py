@@ -145,10 +145,10 @@ def test_global_localization_finds_the_start_and_says_where_it_converged(sim_dri
 
     out = tmp_path / "g"
     assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(sim_drift / "ground_truth_map.yaml"),
-                 "--out", str(out), "--global", "--particles", "10", "-q"]) == 0
+                 "--out", str(out), "--global", "-q"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["global"]["places"] > 1 and m["global"]["first_converged"]["scan"] < m["scans"] // 4
-    assert m["particles"] == 10 and m["warning"] is None
+    assert m["particle_counts"]["first"] == 200 and m["particle_counts"]["last"] == 30 and m["warning"] is None
     _, poses = read_trajectory(out / "trajectory.txt")
     truth = np.loadtxt(sim_drift / "ground_truth.txt")
     err = np.hypot(*(poses[:, :2] - truth[:, 1:3]).T)
@@ -205,3 +205,17 @@ def test_top_poses_best_is_the_exhaustive_best():
         for j in range(i):
             apart = np.abs(poses[i] - poses[j]) > np.array([0.5, 0.5, 0.15]) - 1e-9
             assert apart.any()
+
+
+def test_kld_count():
+    """Fox 2003: n = (k - 1) / (2 eps) (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) z)^3 for k occupied bins;
+    a cluster tighter than a bin is one bin wherever it lies (the bins are centred on it)."""
+    from rbpf.localize import KLD_EPSILON, KLD_Z, kld_count
+
+    rng = np.random.default_rng(0)
+    tight = np.c_[rng.normal(0.25, 0.02, (50, 2)), rng.normal(3.14, 0.01, 50)]   # across x = 0.25, theta = pi
+    assert kld_count(tight, 10, 500) == 10
+    two = np.r_[tight, tight + [5.0, 0.0, 0.0]]
+    a = 2.0 / 9.0
+    want = int(np.ceil(1 / (2 * KLD_EPSILON) * (1 - a + np.sqrt(a) * KLD_Z) ** 3))
+    assert kld_count(two, 10, 500) == want and kld_count(two, 10, 40) == 40
