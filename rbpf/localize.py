@@ -49,6 +49,7 @@ CONVERGED_M = 0.25            # converged: the particles' positions spread less 
 # scans' end points, at the poses found, land on the map's walls (within a cell): a scan of the building the
 # map shows, matched, puts most of them there; one of another building, wherever it is placed, few
 ON_WALLS = 0.5
+OUTSIDE = 0.9                 # warn where fewer of the poses found than this share lie on the map
 
 
 def parse_pose(text: str, what: str) -> np.ndarray:
@@ -265,13 +266,19 @@ class LocalizeJob:
         on_walls = endpoint_agreement(self.log, stamps, traj, prob, origin, res, self.cfg, self.skip_bad_lines)
         warning = None
         if on_walls < ON_WALLS:
-            warning = (f"only {100 * on_walls:.0f} % of the scans' end points land on the map's walls: the log and "
-                       f"the map {self.map_yaml} do not match (another building, or a wrong initial pose)")
+            # particles that agree on a place that does not explain the scans have not converged
+            stays = first = None
+            warning = (f"did not converge: only {100 * on_walls:.0f} % of the scans' end points land on the map's "
+                       f"walls: the log and the map {self.map_yaml} do not match (another building, or a wrong "
+                       f"initial pose)")
         elif stays is None:
             warning = f"the particles did not converge (their spread ends at {spreads[-1]:.2f} m)"
         x0, y0 = origin
-        inside = ((traj[:, 0] >= x0) & (traj[:, 0] < x0 + prob.shape[1] * res)
-                  & (traj[:, 1] >= y0) & (traj[:, 1] < y0 + prob.shape[0] * res))
+        inside = float(np.mean((traj[:, 0] >= x0) & (traj[:, 0] < x0 + prob.shape[1] * res)
+                               & (traj[:, 1] >= y0) & (traj[:, 1] < y0 + prob.shape[0] * res)))
+        if warning is None and inside < OUTSIDE:
+            warning = (f"{100 * (1 - inside):.0f} % of the poses found lie outside the map {self.map_yaml}: "
+                       f"the robot left the mapped area, or the initial pose is wrong")
         return {"log": self.log, "map": self.map_yaml, "scans": len(stamps), "updates": pf.updates,
                 "resamplings": pf.resamplings, "particles": pf.n,
                 "global": {"places": self.places, "first_converged": first} if self.global_search else None,
@@ -280,6 +287,6 @@ class LocalizeJob:
                                            "max": float(spreads.max())}},
                 "matched_share": share, "endpoint_agreement": on_walls, "mean_match_score": float(np.mean(scores)),
                 "neff": {"mean": float(np.mean(neffs)), "min": float(np.min(neffs))},
-                "scans_inside_map": float(np.mean(inside)), "odometry_lag": lag_report(self.cfg, lag),
+                "scans_inside_map": inside, "odometry_lag": lag_report(self.cfg, lag),
                 "notes": self.notes,
                 "warning": warning}

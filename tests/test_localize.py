@@ -161,7 +161,11 @@ def test_global_localization_on_another_building_reports_it(sim_drift, tmp_path,
     simulate(tmp_path / "hall", SimConfig(seed=5, loops=1, world="hall"))
     assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(tmp_path / "hall" / "ground_truth_map.yaml"),
                  "--out", str(tmp_path / "loc"), "--global", "--particles", "5"]) == 3
-    assert "do not match" in capsys.readouterr().err
+    assert "did not converge" in capsys.readouterr().err
+    import json
+
+    m = json.loads((tmp_path / "loc" / "metrics.json").read_text())
+    assert m["converged"]["update"] is None and m["global"]["first_converged"] is None
 
 
 def test_top_poses_best_is_the_exhaustive_best():
