@@ -159,7 +159,9 @@ def _check_rrd(path):
     return path
 
 
-def _visualizer(args):
+def _visualizer(args, top_k=None):
+    """The Rerun viewer the options ask for (``top_k``: the particles' own maps shown, default the option's;
+    0 where they all share one map)."""
     rrd = _check_rrd(args.rrd)
     if not (args.rerun or rrd):
         return None
@@ -168,7 +170,8 @@ def _visualizer(args):
             raise UsageError(f"--{name.replace('_', '-')} must be positive")
     from rbpf.viz import RerunViz
 
-    return RerunViz(spawn=args.rerun, rrd=rrd, top_k=args.viz_top_k, map_every=args.viz_map_every,
+    return RerunViz(spawn=args.rerun, rrd=rrd, top_k=args.viz_top_k if top_k is None else top_k,
+                    map_every=args.viz_map_every,
                     map_px=args.viz_map_px, recording_name=os.path.basename(args.log or "sample"))
 
 
@@ -203,7 +206,8 @@ def cmd_localize(args) -> int:
     spread = parse_pose(args.initialSpread, "--initialSpread") if args.initialSpread else SPREAD
     m = LocalizeJob(args.log, args.map, args.out, cfg, initial_pose=start, spread=spread,
                     global_search=args.global_search, min_particles=args.minParticles,
-                    max_particles=args.maxParticles, skip_bad_lines=args.skip_bad_lines, progress=_shown()).run()
+                    max_particles=args.maxParticles, skip_bad_lines=args.skip_bad_lines, progress=_shown(),
+                    visualizer=_visualizer(args, top_k=0)).run()
     _report_skipped(m)
     for n in m["notes"]:
         _note(n)
@@ -383,6 +387,7 @@ def _localize_parser(sub) -> None:
                    help=f"the most particles (--global starts with these) [{MAX_PARTICLES}]")
     s.add_argument("--initialSpread", metavar="sx,sy,stheta",
                    help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
+    _viz_options(s)
     _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))
     s.set_defaults(func=cmd_localize)
 

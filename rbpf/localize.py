@@ -93,7 +93,8 @@ def spread_of(poses: np.ndarray, w: np.ndarray) -> float:
 class LocalizeJob:
     def __init__(self, log, map_yaml, out_dir, cfg: Config, initial_pose=None, spread=SPREAD,
                  global_search: bool = False, min_particles: int = MIN_PARTICLES,
-                 max_particles: int = MAX_PARTICLES, skip_bad_lines=False, progress: bool | None = None):
+                 max_particles: int = MAX_PARTICLES, skip_bad_lines=False, progress: bool | None = None,
+                 visualizer=None):
         self.log = resolve_log(log)
         self.map_yaml = os.fspath(map_yaml)
         self.out_dir = out_dir
@@ -111,6 +112,11 @@ class LocalizeJob:
                              f"1 <= min <= max")
         if self.global_search and self.initial_pose is not None:
             raise InputError("--global searches the whole map: give it or --initialPose, not both")
+        if visualizer is None:
+            from rbpf.viz import NullViz
+
+            visualizer = NullViz()
+        self.viz = visualizer
         self.notes = []
         self.places = 0
         self.converged_scan = None
@@ -119,7 +125,10 @@ class LocalizeJob:
         from rbpf.outputs import output_dir
 
         with output_dir(self.out_dir):
-            return self._run()
+            try:
+                return self._run()
+            finally:
+                self.viz.close()
 
     def _map(self):
         from rbpf.mapfile import grid_from_map, read_map_file
@@ -172,6 +181,7 @@ class LocalizeJob:
                     if n != pf.n:
                         pf.resize(n, cfg.replace(particles=n))
                 counts.append(pf.n)
+                self.viz.update(pf, scan, k, info)
                 neffs.append(info["neff"])
                 matched.append(float(np.mean(info["matched"])))
                 scores.append(float(np.mean(info["score"])))
@@ -192,6 +202,7 @@ class LocalizeJob:
                                  self.skip_bad_lines)
         write_trajectory(self.out_dir, stamps, traj)
         t_refine = time.perf_counter() - t1
+        self.viz.finish(pf, len(stamps) - 1, float(stamps[-1]), prob, origin, res)
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
         metrics = self._metrics(pf, stamps, spreads, neffs, matched, scores, lag, traj, prob, origin, res)
         metrics["particle_counts"] = {"first": counts[0], "last": counts[-1], "min": min(counts),

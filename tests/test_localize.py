@@ -223,3 +223,20 @@ def test_kld_count():
     a = 2.0 / 9.0
     want = int(np.ceil(1 / (2 * KLD_EPSILON) * (1 - a + np.sqrt(a) * KLD_Z) ** 3))
     assert kld_count(two, 10, 500) == want and kld_count(two, 10, 40) == 40
+
+
+def test_localization_recording_shows_the_map_particles_and_scan(sim_drift, tmp_path):
+    """--rrd: the map, the particles (200 at the global start, the KLD count at the end), the scan and the best
+    path, on the scan timeline; no per-particle maps (they all share the one map)."""
+    from rrd import read_rrd
+
+    rrd = tmp_path / "loc.rrd"
+    assert main(["localize", str(sim_drift / "sim.clf"), "--map", str(sim_drift / "ground_truth_map.yaml"),
+                 "--out", str(tmp_path / "loc"), "--global", "-q", "--rrd", str(rrd)]) == 0
+    ents = read_rrd(rrd)
+    for name in ("/world/map", "/world/particles", "/world/scan", "/world/best/path", "/stats/neff"):
+        assert name in ents
+    assert not any(e.startswith("/particles/") for e in ents)
+    rows = ents["/world/particles"]
+    assert np.asarray(rows[0]["Points2D:positions"]).shape == (200, 2)
+    assert np.asarray(rows[-1]["Points2D:positions"]).shape == (30, 2) and rows[-1]["scan"] > rows[0]["scan"]
