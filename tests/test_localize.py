@@ -240,3 +240,14 @@ def test_localization_recording_shows_the_map_particles_and_scan(sim_drift, tmp_
     rows = ents["/world/particles"]
     assert np.asarray(rows[0]["Points2D:positions"]).shape == (200, 2)
     assert np.asarray(rows[-1]["Points2D:positions"]).shape == (30, 2) and rows[-1]["scan"] > rows[0]["scan"]
+
+
+def test_localizes_a_ros2_bag_as_its_carmen_log(sim_drift, tmp_path):
+    """The same log as a ROS 2 bag (written by rbpf convert): localized as well as the CARMEN log."""
+    pytest.importorskip("rosbags")
+    bag = tmp_path / "bag"
+    assert main(["convert", str(sim_drift / "sim.clf"), "--to", "bag2", "--out", str(bag), "-q"]) == 0
+    assert main(["localize", str(bag), "--map", str(sim_drift / "ground_truth_map.yaml"), "--out",
+                 str(tmp_path / "loc"), "--initialPose", _first_truth(sim_drift), "-q"]) == 0
+    est = evaluate_files(tmp_path / "loc" / "trajectory.txt", sim_drift / "relations.txt")
+    assert est["matched"] > 0 and est["trans_mean"] < 0.04
