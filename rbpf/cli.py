@@ -166,7 +166,7 @@ def _visualizer(args, top_k=None):
     if not (args.rerun or rrd):
         return None
     for name in ("viz_top_k", "viz_map_every", "viz_map_px"):
-        if getattr(args, name) < (0 if name == "viz_top_k" else 1):
+        if getattr(args, name, 0) < (0 if name == "viz_top_k" else 1):
             raise UsageError(f"--{name.replace('_', '-')} must be positive")
     from rbpf.viz import RerunViz
 
@@ -358,11 +358,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _viz_options(s) -> None:
+def _viz_options(s, top_k: bool = True) -> None:
+    """The Rerun options (``top_k``: with the particles' own maps, which localization has not)."""
     g = s.add_argument_group("watching the filter in Rerun")
     g.add_argument("--rerun", action="store_true", help="spawn the Rerun viewer and stream the run to it")
     g.add_argument("--rrd", metavar="FILE", help="save a Rerun recording to FILE (open it with: rerun FILE)")
-    g.add_argument("--viz-top-k", type=int, default=4, metavar="K", help="maps of the K best particles (4)")
+    if top_k:
+        g.add_argument("--viz-top-k", type=int, default=4, metavar="K", help="maps of the K best particles (4)")
     g.add_argument("--viz-map-every", type=int, default=25, metavar="N", help="log the maps every N updates (25)")
     g.add_argument("--viz-map-px", type=int, default=512, metavar="PX",
                    help="longest side of a logged map image in pixels; larger maps are max-pooled (512)")
@@ -387,7 +389,7 @@ def _localize_parser(sub) -> None:
                    help=f"the most particles (--global starts with these) [{MAX_PARTICLES}]")
     s.add_argument("--initialSpread", metavar="sx,sy,stheta",
                    help="standard deviations of the initial particles round it (m, m, rad) [0.1,0.1,0.05]")
-    _viz_options(s)
+    _viz_options(s, top_k=False)
     _config_options(s, ("filter", "motion", "scan matching", "proposal and resampling", "odometry", "input"))
     s.set_defaults(func=cmd_localize)
 
