@@ -13,8 +13,7 @@ class ConstantVelocity:
     """The motion input without odometry (``odometry = "none"``): each particle moves at its own recent
     velocity, its motion over its last ``cvSmooth`` updates (the turn over its last ``cvSmoothTurn``) per
     second, for the time since the last scan (at most MAX_GAP s). The clock is the scans' timestamps, unless
-    they bunch (more than UNRELIABLE of the intervals so far, or any one of the first MIN_SCANS, under BUNCHED x
-    the mean scan period: a logger
+    they bunch (more than UNRELIABLE of the intervals so far under BUNCHED x the mean scan period: a logger
     that buffers scans and stamps them as it writes them); then it is the scan count, one mean
     period a scan, since the laser scans at its rate whatever the stamps say. Every scan is an update, so each particle's
     matching on its own map corrects its prediction scan by scan, and the particles are the hypotheses of where
@@ -25,32 +24,29 @@ class ConstantVelocity:
     MAX_GAP = 1.0
     BUNCHED = 0.2       # an interval under this share of the mean scan period is bunched ...
     UNRELIABLE = 0.05   # ... and with more than this share of them, the stamps are not a clock
-    MIN_SCANS = 20      # below this many scans, a single bunched interval already makes the stamps no clock
+    MIN_SCANS = 20      # the stamps are trusted until this many scans have been seen
 
     def __init__(self, cfg: Config):
         self.smooth = int(cfg.cvSmooth)
         self.smooth_turn = int(cfg.cvSmoothTurn)
         self.stamps = np.empty(1024)   # every scan's time, in read order (the path nodes' scan indices index it)
         self.count = 0
-        self.bunched = 0      # intervals under BUNCHED x the mean period so far
+        self.bunched = 0
 
     def _add(self, stamp: float) -> None:
         if self.count == self.stamps.shape[0]:
             self.stamps = np.concatenate([self.stamps, np.empty_like(self.stamps)])
+        if self.count >= 2:
+            period = (stamp - self.stamps[0]) / self.count
+            self.bunched += int(stamp - self.stamps[self.count - 1] < self.BUNCHED * period)
         self.stamps[self.count] = stamp
         self.count += 1
-        n = self.count
-        if n >= 3:
-            # judged against the mean period so far, so that the first intervals count as the later ones do
-            period = (stamp - self.stamps[0]) / (n - 1)
-            self.bunched = int(np.count_nonzero(np.diff(self.stamps[:n]) < self.BUNCHED * period))
 
     def _clock(self, index):
         """The time of the scans ``index`` on the run's clock (seconds): their stamps, or where the stamps
         bunch, their count times the mean scan period."""
         n = self.count
-        allowed = self.UNRELIABLE * (n - 1) if n > self.MIN_SCANS else 0
-        if n > 2 and self.bunched > allowed:
+        if n > self.MIN_SCANS and self.bunched > self.UNRELIABLE * (n - 1):
             period = (self.stamps[n - 1] - self.stamps[0]) / (n - 1)
             return np.asarray(index, dtype=np.float64) * period
         return self.stamps[index]

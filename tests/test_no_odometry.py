@@ -130,16 +130,3 @@ def test_bunched_stamps_give_way_to_the_scan_count():
         regular(_Scan(float(t)), None, live=False)
     assert regular.bunched == 0
     np.testing.assert_array_equal(regular._clock(np.arange(100)), np.arange(100) * 0.2)
-
-
-def test_a_bunched_interval_among_the_first_scans_already_stops_the_stamps_being_the_clock():
-    """A log whose second scan is stamped a millisecond after its first: a particle's motion over that
-    interval is one scan period's, not a thousandth of a second's, so its next step is as long again (with the
-    stamps as the clock it would be 0.1 m x 0.2 s / 0.001 s, up to MAX_GAP: metres)."""
-    cv = ConstantVelocity(Config(odometry="none"))
-    cv.smooth = cv.smooth_turn = 1
-    for t in (0.0, 0.001):
-        cv(_Scan(t), None, live=False)
-    pf = _Filter([0.1, 0.0, 0.0], ([0], [[0.0, 0.0, 0.0]]), ([1], [[0.1, 0.0, 0.0]]))
-    _, inc = cv(_Scan(0.201), pf)
-    np.testing.assert_allclose(inc, [[0.1, 0.0, 0.0]], atol=1e-12)
