@@ -205,15 +205,20 @@ class ParticleFilter:
         reset; ``cfg`` (its ``particles`` = n), the configuration from then on. Global localization starts
         with many particles and goes on with few once they agree."""
         w = normalized(self.logw, 1.0 / (self.cfg.ogain * TEMPER_PARTICLES))
-        idx = systematic(w, self.rng, n)
+        self._take(systematic(w, self.rng, n))
+        if cfg is not None:
+            self.cfg = cfg
+
+    def _take(self, idx: np.ndarray) -> None:
+        """The particles become copies of particles ``idx`` (maps and paths forked in O(particles)), their
+        weights even."""
         self.grids.fork(idx)
         self.poses = self.poses[idx]
         self.nodes = self.nodes[idx]
         self.acc = self.acc[idx]
-        self.logw = np.zeros(n)
-        self._all = np.arange(n, dtype=np.int64)
-        if cfg is not None:
-            self.cfg = cfg
+        self.logw = np.zeros(idx.shape[0])
+        if idx.shape[0] != self._all.shape[0]:
+            self._all = np.arange(idx.shape[0], dtype=np.int64)
 
     def best(self) -> int:
         return int(np.argmax(self.acc))
@@ -281,11 +286,7 @@ class ParticleFilter:
             # the same maps as integrating every particle before the copies are made, without the tiles and
             # time of the particles not drawn
             idx = systematic(w, self.rng)
-            self.grids.fork(idx)
-            self.poses = self.poses[idx]
-            self.nodes = self.nodes[idx]
-            self.acc = self.acc[idx]
-            self.logw = np.zeros(self.n)
+            self._take(idx)
             self.resamplings += 1
             _, which, inv = np.unique(idx, return_index=True, return_inverse=True)
             tm["resampling"] += time.perf_counter() - t4

@@ -323,6 +323,24 @@ class GridSet:
         self.tox, self.toy = nx0, ny0
         self._seen = np.zeros(new.shape[1:], dtype=np.int64)
 
+    def put_tiles(self, k: int, at: np.ndarray, tiles: np.ndarray) -> None:
+        """Map ``k``'s tiles at table entries ``at`` ((M, 2) rows ty, tx, never observed so far) become new
+        tiles holding ``tiles`` ((M, T, T, NCH) cells): a map read from a file."""
+        at = np.asarray(at, dtype=np.int64).reshape(-1, 2)
+        m = at.shape[0]
+        if m == 0:
+            return
+        if (self.tables[k, at[:, 0], at[:, 1]] >= 0).any():
+            raise ValueError("put_tiles: a table entry already holds a tile")
+        if m > int(self.free_top[0]):
+            self._grow_pool(m - int(self.free_top[0]))
+        top = int(self.free_top[0])
+        ids = self.free_stack[top - m:top][::-1].copy()     # popped as allocation pops them, top first
+        self.free_top[0] = top - m
+        self.pool[ids] = tiles
+        self.ref[ids] = 1
+        self.tables[k, at[:, 0], at[:, 1]] = ids
+
     # ---- copy on write -------------------------------------------------------------------------------
     def fork(self, parents) -> None:
         """Replace the maps by copies of maps ``parents`` (resampling): every tile shared, none copied."""

@@ -19,10 +19,8 @@ import numpy as np
 from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.finalmap import compose_trajectory, refine_trajectory
-from rbpf.logs import open_log
-from rbpf.odometry import odometry_stream
 from rbpf.prediction import Gate, OdometryJumps
-from rbpf.prepare import effective_config, measured_lag, progress_bar, resolve_log, sensor_model
+from rbpf.prepare import effective_config, measured_lag, motion_stream, progress_bar, resolve_log, sensor_model
 from rbpf.report import lag_report
 from rbpf.scanstore import ScanCache
 
@@ -155,13 +153,7 @@ class LocalizeJob:
         first = hi if self.global_search else min(max(cfg.particles, lo), hi)
         start_cfg = cfg.replace(particles=first)
         pf = ParticleFilter(start_cfg, sensor_model(cfg), rng, fixed_map=grid)
-        self.prob, self.origin, self.res = prob, origin, res
-        raw = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **cfg.source_options())
-        if cfg.odomLag and cfg.uses_wheels:
-            from rbpf.lag import LaggedOdometry
-
-            raw = LaggedOdometry(raw, cfg.odomLag)         # the wheels' clock set to the laser's
-        reader = odometry_stream(raw, cfg)
+        reader = motion_stream(self.log, cfg, self.skip_bad_lines)
         gate, jumps = Gate(cfg), OdometryJumps(cfg.odomJump)
         bar = progress_bar("localize", self.log, cfg, self.progress)
         stamps, odom, cache = [], [], ScanCache()
@@ -170,7 +162,7 @@ class LocalizeJob:
             scan = jumps(scan, k)
             if gate(scan):
                 if pf.last_odom is None:
-                    self._place(pf, scan, rng)
+                    self._place(pf, scan, rng, prob, origin, res)
                 info = pf.update(scan, k)
                 w = info["weights"]
                 spreads.append(spread_of(pf.poses, w))
@@ -214,51 +206,44 @@ class LocalizeJob:
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
 
-    def _places(self, scan) -> np.ndarray:
-        """The first scan's best separated poses anywhere in the map (global localization)."""
-        from rbpf.poses import compose
+    def _places(self, scan, prob, origin, res) -> np.ndarray:
+        """The first scan's best separated poses anywhere in the map ``prob`` (global localization)."""
+        from rbpf.loops import robot_points
+        from rbpf.occupancy import OCCUPIED_THRESH
         from scanmatch.correlative import build_pyramid
         from scanmatch.globalsearch import best_places
 
-        prob = self.prob
-        rows, cols = np.nonzero(np.nan_to_num(prob, nan=0.0) > 0.5)
-        walls = np.c_[self.origin[0] + (cols + 0.5) * self.res, self.origin[1] + (rows + 0.5) * self.res]
-        span = max(prob.shape) * self.res / GLOBAL_RES
+        with np.errstate(invalid="ignore"):
+            rows, cols = np.nonzero(prob > OCCUPIED_THRESH)
+        walls = np.c_[origin[0] + (cols + 0.5) * res, origin[1] + (rows + 0.5) * res]
+        span = max(prob.shape) * res / GLOBAL_RES
         pyr = build_pyramid(walls, GLOBAL_RES, GLOBAL_SIGMA, max(1, int(math.ceil(math.log2(max(span, 2.0))))))
-        r = np.asarray(scan.ranges, dtype=np.float64)
-        ok = np.isfinite(r) & (r > 0) & (r < self.cfg.maxRange) & (r <= min(self.cfg.maxUrange, GLOBAL_REACH))
-        if ok.sum() < 10:
-            raise InputError(f"{self.log}: the first scan has {int(ok.sum())} readings within "
-                             f"{GLOBAL_REACH:g} m: too few to search the map with")
-        lx, ly, lt = compose(np.zeros(3), scan.laser_pose)
-        a = lt + np.asarray(scan.angles)[ok]
-        pts = np.c_[lx + r[ok] * np.cos(a), ly + r[ok] * np.sin(a)]
-        _, keep = np.unique(np.floor(pts / GLOBAL_RES).astype(np.int64), axis=0, return_index=True)
-        poses, _ = best_places(pyr, pts[np.sort(keep)], PLACES)
+        pts = robot_points(scan.ranges, scan.angles, np.asarray(scan.laser_pose, dtype=np.float64),
+                           self.cfg.maxRange, self.cfg.maxUrange, reach=GLOBAL_REACH)
+        if pts.shape[0] < 10:
+            raise InputError(f"{self.log}: the first scan has {pts.shape[0]} points within {GLOBAL_REACH:g} m: "
+                             f"too few to search the map with")
+        poses, _ = best_places(pyr, pts, PLACES)
         if poses.shape[0] == 0:
             raise InputError(f"{self.log}: its first scan matches nowhere in the map {self.map_yaml}")
         return poses
 
-    def _place(self, pf, scan, rng) -> None:
+    def _place(self, pf, scan, rng, prob, origin, res) -> None:
         """The particles round the initial pose (particle 0 on it), or for global localization round the first
-        scan's best places; the first scan's odometry as the last."""
+        scan's best places (the first of each on it); the first scan's odometry as the last."""
         if self.global_search:
-            places = self._places(scan)
-            self.places = int(places.shape[0])
-            starts = places[np.arange(pf.n) % places.shape[0]]
-            noise = rng.standard_normal((pf.n, 3)) * self.spread
-            noise[:places.shape[0]] = 0.0
-            pf.poses = starts + noise
-            pf.last_odom = np.asarray(scan.odom, dtype=np.float64).copy()
-            return
-        start = self.initial_pose
-        if start is None:
-            start = np.asarray(scan.odom, dtype=np.float64)
-            self.notes.append("no --initialPose: the first scan is placed at its odometry pose (the frame of an "
-                              "rbpf run of the same log)")
+            starts = self._places(scan, prob, origin, res)
+            self.places = int(starts.shape[0])
+        else:
+            start = self.initial_pose
+            if start is None:
+                start = np.asarray(scan.odom, dtype=np.float64)
+                self.notes.append("no --initialPose: the first scan is placed at its odometry pose (the frame of "
+                                  "an rbpf run of the same log)")
+            starts = start[None, :]
         noise = rng.standard_normal((pf.n, 3)) * self.spread
-        noise[0] = 0.0
-        pf.poses = start[None, :] + noise
+        noise[:starts.shape[0]] = 0.0
+        pf.poses = starts[np.arange(pf.n) % starts.shape[0]] + noise
         pf.last_odom = np.asarray(scan.odom, dtype=np.float64).copy()
 
     def _metrics(self, pf, stamps, spreads, neffs, matched, scores, lag, traj, prob, origin, res) -> dict:

@@ -68,10 +68,10 @@ RESWEEP = 0.5           # m: the path is walked again when the closures moved a 
 SWEEPS = 3              # ... at most this many times in all
 
 
-def robot_points(ranges, angles, mount, max_range, max_urange):
-    """(P, 2) hit end points in the robot frame, within MAX_REACH and thinned to one per VOXEL cell (the beams
+def robot_points(ranges, angles, mount, max_range, max_urange, reach=MAX_REACH):
+    """(P, 2) hit end points in the robot frame, within ``reach`` and thinned to one per VOXEL cell (the beams
     the scan matcher uses, :func:`scanmatch.score.used_beams`)."""
-    lx, ly, _, _ = used_beams(ranges, angles, max_range, min(max_urange, MAX_REACH), 0, RES)
+    lx, ly, _, _ = used_beams(ranges, angles, max_range, min(max_urange, reach), 0, RES)
     c, s = math.cos(mount[2]), math.sin(mount[2])
     pts = np.stack([mount[0] + c * lx - s * ly, mount[1] + s * lx + c * ly], axis=1)
     return thin(pts)

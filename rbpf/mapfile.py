@@ -175,13 +175,5 @@ def grid_from_map(prob, origin_xy, resolution: float, occ_thr: float, tile_shift
     cells[jj[occ], ii[occ], MY] = np.broadcast_to(fy[:, None], (h, w))[occ]
     tiles = cells.reshape(ty_n, t, tx_n, t, 5).transpose(0, 2, 1, 3, 4)
     used = np.argwhere(tiles[..., VISITS].any(axis=(2, 3)))
-    if used.shape[0] > g.capacity:
-        g._grow_pool(used.shape[0] - g.capacity)
-    for n, (ty, tx) in enumerate(used):
-        top = int(g.free_top[0]) - 1
-        tid = int(g.free_stack[top])
-        g.free_top[0] = top
-        g.pool[tid] = tiles[ty, tx]
-        g.ref[tid] = 1
-        g.tables[0, ty, tx] = tid
+    g.put_tiles(0, used, tiles[used[:, 0], used[:, 1]])
     return g

@@ -10,11 +10,10 @@ import numpy as np
 from rbpf.config import Config
 from rbpf.errors import InputError
 from rbpf.finalmap import compose_trajectory, final_map, map_along, refine_trajectory
-from rbpf.logs import open_log
-from rbpf.odometry import odometry_stream
 from rbpf.pages import CompilerPages
 from rbpf.prediction import ConstantVelocity, Gate, OdometryJumps
-from rbpf.prepare import effective_config, has_odometry, measured_lag, progress_bar, resolve_log, sensor_model
+from rbpf.prepare import (effective_config, has_odometry, measured_lag, motion_stream, progress_bar, resolve_log,
+                           sensor_model)
 from rbpf.report import DEPLETION_DEPTH, run_metrics
 from rbpf.scanstore import ScanCache, subset
 from rbpf.stopping import StopFlag
@@ -96,16 +95,6 @@ class RunJob:
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
 
-    def _reader(self):
-        """The log's scans with the chosen motion input (time-shifted wheel odometry where odomLag says)."""
-        cfg = self.cfg
-        reader = open_log(self.log, skip_bad_lines=self.skip_bad_lines, **cfg.source_options())
-        if cfg.odomLag and cfg.uses_wheels:
-            from rbpf.lag import LaggedOdometry
-
-            reader = LaggedOdometry(reader, cfg.odomLag)   # the wheels' clock set to the laser's
-        return odometry_stream(reader, cfg)
-
     def _start(self, pf):
         """(the first scan to filter, the per-update history): 0 and empty, or where the checkpoint stopped."""
         if self.resume is None:
@@ -140,7 +129,7 @@ class RunJob:
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
         predict = ConstantVelocity(cfg) if cfg.odometry == "none" else None
-        reader = self._reader()
+        reader = motion_stream(self.log, cfg, self.skip_bad_lines)
         bar = progress_bar("run", self.log, cfg, self.progress)
         stamps, odom = [], []
         cache = ScanCache()

@@ -19,6 +19,19 @@ def resolve_log(log) -> str:
     return os.fspath(log) if log else sample_log_path()
 
 
+def motion_stream(log: str, cfg: Config, skip_bad_lines: bool = False):
+    """The log's scans with the chosen motion input (time-shifted wheel odometry where odomLag says), as the
+    filter reads them."""
+    from rbpf.odometry import odometry_stream
+
+    reader = open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options())
+    if cfg.odomLag and cfg.uses_wheels:
+        from rbpf.lag import LaggedOdometry
+
+        reader = LaggedOdometry(reader, cfg.odomLag)   # the wheels' clock set to the laser's
+    return odometry_stream(reader, cfg)
+
+
 def effective_config(cfg: Config, log: str, skip_bad_lines: bool = False, notes: list | None = None) -> Config:
     """Fill maxRange / maxUrange from the log where the config leaves them unset; with kiss-icp odometry alone
     and the motion noise left at GMapping's wheel defaults, the narrower kiss-icp noise. ``fused`` keeps the
