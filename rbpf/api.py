@@ -57,19 +57,22 @@ def _read(out, metrics, keep) -> Result:
 
 def run(log=None, out=None, *, config=None, progress: bool | None = False, skip_bad_lines: bool = False,
         visualizer=None, stop=None, checkpoint_every: int = 0, resume: bool = False,
-        release_compiler_pages: bool = False, **parameters) -> Result:
+        release_compiler_pages: bool = False, continue_from=None, initial_pose=None, **parameters) -> Result:
     """The particle filter over ``log`` (a CARMEN log or a ROS bag; None: the bundled sample), with the
     parameters of ``rbpf run`` as keywords (``particles=60``) or a TOML file ``config``, or a
     :class:`rbpf.config.Config`. The outputs go to ``out`` as on the command line; without it, to a temporary
     folder removed afterwards. ``visualizer`` (:mod:`rbpf.viz`), ``stop`` (:mod:`rbpf.stopping`),
-    ``checkpoint_every`` and ``resume`` (continue the run checkpointed in ``out``) are the CLI's options;
+    ``checkpoint_every`` and ``resume`` (continue the run checkpointed in ``out``), ``continue_from`` (extend
+    the map of the earlier run whose outputs are in that folder with ``log``) and ``initial_pose`` (``log``'s
+    first pose on that map; found by global localization without it) are the CLI's options;
     ``release_compiler_pages`` hands LLVM's code pages back to the system once the kernels are loaded (a
     change to the whole process: :mod:`rbpf.pages`)."""
     from rbpf.pipeline import RunJob
 
     cfg = _config(config, parameters)
     options = dict(progress=progress, skip_bad_lines=skip_bad_lines, visualizer=visualizer, stop=stop,
-                   checkpoint_every=checkpoint_every, resume=resume, release_compiler_pages=release_compiler_pages)
+                   checkpoint_every=checkpoint_every, resume=resume, release_compiler_pages=release_compiler_pages,
+                   continue_from=continue_from, initial_pose=initial_pose)
     if out is not None:
         return _read(os.fspath(out), RunJob(log, out, cfg, **options).run(), True)
     with tempfile.TemporaryDirectory(prefix="rbpf-") as tmp:

@@ -123,11 +123,17 @@ def cmd_run(args) -> int:
     elif not args.out:
         raise UsageError("--out DIR is required (or --resume DIR)")
     cfg = _config_from(args)
+    start = None
+    if args.initialPose is not None:
+        from rbpf.localize import parse_pose
+
+        start = parse_pose(args.initialPose, "--initialPose")
     viz = _visualizer(args)
     with interruptible() as stop:
         m = api.run(args.log, args.out, config=cfg, progress=_shown(), skip_bad_lines=args.skip_bad_lines, stop=stop,
                     visualizer=viz, checkpoint_every=args.checkpoint_every, resume=bool(args.resume),
-                    release_compiler_pages=not args.keep_llvm_pages).metrics
+                    release_compiler_pages=not args.keep_llvm_pages, continue_from=args.continue_from,
+                    initial_pose=start).metrics
     _report_skipped(m)
     _report_ranges(m)
     for j in m.get("odometry_jumps", []):
@@ -137,6 +143,11 @@ def cmd_run(args) -> int:
         print(f"warning: {m['depletion_warning']}", file=sys.stderr)
     if m.get("odometry_warning"):
         print(f"warning: {m['odometry_warning']}", file=sys.stderr)
+    c = m.get("continued")
+    if c:
+        x, y, th = c["pose"]
+        _note(f"continued from {c['folder']} ({c['scans']} earlier scans): this log starts at "
+              f"{x:.3f},{y:.3f},{th:.4f}, {c['how']}")
     if m.get("interrupted"):
         print(f"run: interrupted by {m['interrupted']} after {m['scans']} scans; trajectory, map and metrics "
               f"so far written to {args.out}", file=sys.stderr)
@@ -302,6 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="save the filter state every N updates (Ctrl-C / SIGTERM always save one)")
     s.add_argument("--resume", metavar="DIR", help="continue the run whose checkpoint is in DIR (same log, config, seed)")
+    s.add_argument("--continue", dest="continue_from", metavar="DIR",
+                   help="extend the map of the earlier run whose outputs are in DIR with this log; the outputs "
+                        "cover both logs' scans")
+    s.add_argument("--initialPose", metavar="x,y,theta",
+                   help="with --continue: this log's first pose on the earlier map (default: found by global "
+                        "localization on it)")
     s.add_argument("--keep-llvm-pages", action="store_true",
                    help="keep LLVM's code pages resident after the kernels are loaded (by default they are handed "
                         "back to the system: 60-70 MB less peak memory)")

@@ -160,24 +160,30 @@ def proposal_offsets(cfg) -> np.ndarray:
 class ParticleFilter:
     """N particles: poses, log weights, accumulated log weights, path nodes, copy-on-write maps."""
 
-    def __init__(self, cfg, model: SensorModel, rng: np.random.Generator, fixed_map: GridSet | None = None):
+    def __init__(self, cfg, model: SensorModel, rng: np.random.Generator, fixed_map: GridSet | None = None,
+                 start_map: GridSet | None = None):
         """``fixed_map``: a GridSet of one map that every particle matches against and none changes
-        (localization on a saved map, rbpf.localize); without it each particle builds its own."""
+        (localization on a saved map, rbpf.localize); ``start_map``: one map every particle starts from and
+        goes on building (mapping that continues an earlier run, rbpf.continuation); without either each
+        particle builds its own from nothing."""
         self.cfg = cfg
         self.model = model
         self.rng = rng
         n = cfg.particles
         self.mapping = fixed_map is None
-        if fixed_map is None:
+        given = fixed_map if fixed_map is not None else start_map
+        if fixed_map is not None and start_map is not None:
+            raise ValueError("a fixed map or a map to start from, not both")
+        if given is None:
             # the particles' maps keep no log-odds: the filter reads only the counting model, the mean hit
             # points and the cell states (5 bytes a cell instead of 9); the final map is re-integrated
             self.grids = GridSet(n, cfg.delta, cfg.tileShift, prior=cfg.lPrior, log_odds=False,
                                  occ_thr=cfg.fullnessThreshold)
         else:
-            if fixed_map.n_maps != 1:
-                raise ValueError("a fixed map is one map")
-            self.grids = fixed_map
-            fixed_map.fork(np.zeros(n, dtype=np.int64))      # every particle reads the one map's tiles
+            if given.n_maps != 1:
+                raise ValueError("the map given to the particles is one map")
+            self.grids = given
+            given.fork(np.zeros(n, dtype=np.int64))      # every particle reads the one map's tiles
         self.poses = np.zeros((n, 3))
         self.logw = np.zeros(n)
         self.acc = np.zeros(n)

@@ -92,7 +92,9 @@ class LocalizeJob:
     def __init__(self, log, map_yaml, out_dir, cfg: Config, initial_pose=None, spread=SPREAD,
                  global_search: bool = False, min_particles: int = MIN_PARTICLES,
                  max_particles: int = MAX_PARTICLES, skip_bad_lines=False, progress: bool | None = None,
-                 visualizer=None):
+                 visualizer=None, settle: int = 0):
+        """``settle`` > 0: stop reading the log once the particles have stayed converged for that many
+        updates (``rbpf run --continue`` finds a log's first pose so); the outputs then cover the scans read."""
         self.log = resolve_log(log)
         self.map_yaml = os.fspath(map_yaml)
         self.out_dir = out_dir
@@ -115,6 +117,7 @@ class LocalizeJob:
 
             visualizer = NullViz()
         self.viz = visualizer
+        self.settle = int(settle)
         self.notes = []
         self.places = 0
         self.converged_scan = None
@@ -158,6 +161,7 @@ class LocalizeJob:
         bar = progress_bar("localize", self.log, cfg, self.progress)
         stamps, odom, cache = [], [], ScanCache()
         spreads, neffs, matched, scores, counts = [], [], [], [], []
+        agreed = 0
         for k, scan in enumerate(reader):
             scan = jumps(scan, k)
             if gate(scan):
@@ -177,10 +181,13 @@ class LocalizeJob:
                 neffs.append(info["neff"])
                 matched.append(float(np.mean(info["matched"])))
                 scores.append(float(np.mean(info["score"])))
+                agreed = agreed + 1 if spreads[-1] < CONVERGED_M else 0
             stamps.append(scan.stamp_str)
             odom.append(scan.odom)
             cache.add(scan)
             bar.update(k + 1, updates=pf.updates)
+            if self.settle and agreed >= self.settle:
+                break
         bar.close()
         if pf.updates == 0:
             raise InputError(f"{self.log}: no scan to localize")

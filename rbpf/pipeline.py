@@ -40,7 +40,19 @@ class RunJob:
 
     def __init__(self, log, out_dir, cfg: Config, skip_bad_lines=False, progress: bool | None = None,
                  visualizer=None, stop=None, checkpoint_every: int = 0, resume: bool = False,
-                 release_compiler_pages: bool = False):
+                 release_compiler_pages: bool = False, continue_from=None, initial_pose=None):
+        """``continue_from``: the output folder of an earlier run whose map this run extends
+        (rbpf.continuation), the new log's first pose ``initial_pose`` (x, y, theta in that map's frame) or,
+        without it, found by global localization on that map."""
+        if continue_from is not None and resume:
+            raise InputError("--resume goes on with the same log; --continue extends an earlier run's map "
+                             "with a new log: one or the other")
+        if initial_pose is not None and continue_from is None:
+            raise InputError("--initialPose places the log on an earlier run's map: give it with --continue DIR")
+        self.continue_from = continue_from
+        self.initial_pose = None if initial_pose is None else np.asarray(initial_pose, dtype=np.float64)
+        self.previous = None
+        self.start_info = None
         self.stop = stop if stop is not None else StopFlag()
         self.checkpoint_every = int(checkpoint_every)
         self.release_compiler_pages = bool(release_compiler_pages)
@@ -78,6 +90,10 @@ class RunJob:
                                   "with --odometry none")
         self.range_notes = []
         self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
+        t_prev = time.perf_counter()
+        if self.continue_from is not None:
+            self._previous()
+        t_prev = time.perf_counter() - t_prev
         t_lag = time.perf_counter()
         self.cfg, self.lag = measured_lag(self.cfg, self.log, self.skip_bad_lines)
         t_lag = time.perf_counter() - t_lag
@@ -86,6 +102,8 @@ class RunJob:
             t1 = time.perf_counter()
             metrics = self._write(state)
             metrics["stages_s"]["odometry_lag"] = t_lag
+            if self.previous is not None:
+                metrics["stages_s"]["earlier_run"] = t_prev
         finally:
             self.viz.close()
         metrics["wall_s"] = time.perf_counter() - t0
@@ -94,6 +112,32 @@ class RunJob:
 
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
         return metrics
+
+    def _previous(self) -> None:
+        """The earlier run to continue: its scans and corrected poses read, the new log's first pose found
+        (where not given); the map's cells are the earlier run's."""
+        from rbpf.continuation import Previous
+
+        prev = Previous(self.continue_from, self.skip_bad_lines)
+        if (prev.cfg.delta, prev.cfg.tileShift) != (self.cfg.delta, self.cfg.tileShift):
+            self.range_notes.append(f"the map's cells are the earlier run's ({prev.cfg.delta:g} m)")
+            self.cfg = self.cfg.replace(delta=prev.cfg.delta, tileShift=prev.cfg.tileShift)
+        self.previous = prev
+        if self.initial_pose is None:
+            self.initial_pose, self.start_info = prev.first_pose(self.log, self.cfg, self.skip_bad_lines)
+        else:
+            self.start_info = {"how": "given (--initialPose)"}
+        self.start_info.update(pose=[float(v) for v in self.initial_pose], folder=prev.folder, logs=prev.logs,
+                               scans=len(prev.stamps), updates=int(prev.updates.size))
+
+    def _place(self, pf, scan) -> None:
+        """The particles round the new log's first pose on the earlier map (particle 0 on it)."""
+        from rbpf.localize import SPREAD
+
+        noise = pf.rng.standard_normal((pf.n, 3)) * np.asarray(SPREAD)
+        noise[0] = 0.0
+        pf.poses = self.initial_pose[None, :] + noise
+        pf.last_odom = np.asarray(scan.odom, dtype=np.float64).copy()
 
     def _start(self, pf):
         """(the first scan to filter, the per-update history): 0 and empty, or where the checkpoint stopped."""
@@ -124,7 +168,8 @@ class RunJob:
         from rbpf.filter import ParticleFilter
 
         cfg = self.cfg
-        pf = ParticleFilter(cfg, sensor_model(cfg), np.random.default_rng(cfg.seed))
+        start_map = None if self.previous is None else self.previous.start_map(cfg)
+        pf = ParticleFilter(cfg, sensor_model(cfg), np.random.default_rng(cfg.seed), start_map=start_map)
         start, history = self._start(pf)
         gate = Gate(cfg)
         jumps = OdometryJumps(cfg.odomJump)
@@ -153,6 +198,8 @@ class RunJob:
             if k >= start:                      # resuming: the scans before replay the checks, no filtering
                 last_k = k
                 if due:
+                    if self.previous is not None and pf.last_odom is None:
+                        self._place(pf, scan)
                     self._update(pf, scan, k, increments, history, bar)
                     pages.check()
             stamps.append(scan.stamp_str)
@@ -213,6 +260,8 @@ class RunJob:
             raise InputError(f"{self.log}: interrupted before the first scan was processed; nothing to write")
         best = pf.best()
         upd_scans, upd_poses = pf.tree.path(pf.nodes[best])
+        if self.previous is not None:           # the earlier log's scans in front: the outputs cover both
+            st, upd_scans, upd_poses = self.previous.join(st, upd_scans, upd_poses, cfg, self.skip_bad_lines)
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
         write_trajectory(self.out_dir, st["stamps"], traj)
         if cfg.loopClosure or cfg.refineScans:

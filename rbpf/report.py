@@ -3,6 +3,8 @@ the odometry's checks, the ranges, and the filter's figures."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 DEPLETION_DEPTH = 10     # distinct ancestors counted this many updates back
@@ -74,4 +76,7 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
         "tiles_peak": pf.grids.peak_in_use, "tile_bytes": pf.grids.tile_bytes,
         "maps_mb_peak": pf.grids.peak_in_use * pf.grids.tile_bytes / 2**20, "stages_s": dict(pf.times),
         "interrupted": job.interrupted,
+        # every log whose scans the trajectory covers, in order (a run continuing this one reads them again)
+        "logs": ([] if job.previous is None else job.previous.logs) + [os.path.abspath(job.log)],
+        "continued": None if job.previous is None else job.start_info,
     }
