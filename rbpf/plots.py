@@ -64,10 +64,20 @@ def _nice_length(span: float) -> float:
     return float(min((m * k for m in (1.0, 2.0, 5.0, 10.0)), key=lambda v: abs(v - target)))
 
 
+# a map drawn in a figure is first reduced to at most this many cells a side (walls kept: the block's most
+# occupied cell): a figure shows no more, and matplotlib would turn every cell of a map of a large building
+# into RGBA floats
+DRAW_MAX_CELLS = 2400
+
+
 def _draw_map(ax, prob, origin, resolution, limits=None):
     """The map in map_server's trinary look (free white, occupied black, unknown grey) with axes in metres."""
     from rbpf.outputs import trinary_image
+    from rbpf.viz import downsample_max
 
+    factor = max(1, int(np.ceil(max(prob.shape) / DRAW_MAX_CELLS)))
+    prob = downsample_max(prob, factor)
+    resolution = resolution * factor
     h, w = prob.shape
     extent = (origin[0], origin[0] + w * resolution, origin[1], origin[1] + h * resolution)
     ax.imshow(trinary_image(prob), cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest")
