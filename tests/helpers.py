@@ -9,7 +9,6 @@ from rbpf.grid import GridSet
 from rbpf.mapper import SensorModel, integrate_scan
 from rbpf.outputs import read_map
 from rbpf.sim import raycast, world_segments
-from reference import integrate_ref
 from scanmatch.optimize import Climb
 from scanmatch.score import Patches, patch_workspace
 from scanmatch.tiles import HITS, MX, MY, QSCALE, VISITS
@@ -107,10 +106,10 @@ def climb(lstep, astep, iterations, coarse=1, fit=0, fit_from=2):
 
 
 def map_of(poses, res=0.047):
+    """One map of the scans seen from ``poses`` in the simulator's ring (the mapper has its own reference
+    test, so the matcher's tests take its map as given)."""
     g = GridSet(1, res)
-    cells = {}
     for p in poses:
         r, a = scan_at(p)
         integrate_scan(g, [0], np.array([p]), np.zeros(3), r, a, MODEL)
-        integrate_ref(cells, p, np.zeros(3), r, a, res, MODEL)
-    return g, cells
+    return g

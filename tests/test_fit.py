@@ -20,7 +20,7 @@ TRUTH = np.array([6.0, 2.5, 0.1])
 
 def _scene():
     """The simulated map of WALLS and the beams of the scan taken at TRUTH."""
-    g, _ = map_of(WALLS)
+    g = map_of(WALLS)
     r, a = scan_at(TRUTH)
     return g, used_beams(r, a, 30.0, 29.0, 0, RES)
 

@@ -21,7 +21,7 @@ TRUTH = np.array([6.0, 2.5, 0.1])
 def _scene(n):
     """The map of three scans; n particles all reading it, their previous poses, motion samples and modes
     near the truth, and the beams of the scan taken at the truth (an off-centre mount)."""
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     r, a = scan_at(TRUTH)
     mount = np.array([0.2, -0.1, 0.05])
     beams = Beams(mount, *used_beams(r, a, 30.0, 29.0, 0, RES))

@@ -11,7 +11,7 @@ from helpers import RES, climb, dense_cells, grid0, map_of, scan_at, slot
 
 def test_score_matches_reference():
 
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     cells = dense_cells(g)   # the same cells, read out one by one (the mapper has its own reference test)
     rng = np.random.default_rng(0)
     r, a = scan_at((6.0, 2.5, 0.1))
@@ -28,7 +28,7 @@ def test_score_matches_reference():
 def test_hill_climb_recovers_a_known_offset(offset, coarse):
     """The climb, with every beam or one in ``coarse`` while the score is smoothed, finds the true pose from
     10-18 cm and 0-3 degrees off."""
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
     truth = np.array([6.0, 2.5, 0.1])
     r, a = scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
@@ -44,7 +44,7 @@ def test_hill_climb_recovers_a_known_offset(offset, coarse):
 
 def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
     """With the first step already at the sharp score (sigma >= 3 lstep), ``coarse`` changes nothing."""
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     truth = np.array([6.0, 2.5, 0.1])
     r, a = scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
@@ -58,7 +58,7 @@ def test_coarse_climb_equals_full_climb_when_nothing_is_smoothed():
 def test_climb_from_patches_equals_climb_from_the_map(coarse):
     """The climb's sharp rounds scored from patches end where the same climb reading the map ends, with the
     same score and the same number of evaluations, from starts near and far."""
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2), (6.0, 3.0, 0.5)])
     truth = np.array([6.0, 2.5, 0.1])
     r, a = scan_at(truth)
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
@@ -73,7 +73,7 @@ def test_climb_from_patches_equals_climb_from_the_map(coarse):
 def test_score_from_patches_equals_score_pose_to_the_bit():
     """Scored from the patches read at one pose, poses around it (end points inside their patches, and poses
     far enough that many beams fall back on the map), several at once, give score_pose's score exactly."""
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     r, a = scan_at((6.0, 2.5, 0.1))
     bx, by, fx, fy = used_beams(r, a, 30.0, 29.0, 0, RES)
     mount = np.array([0.2, -0.1, 0.05])
@@ -107,7 +107,7 @@ def _proposal_scene(spread):
     from rbpf.config import Config
     from rbpf.filter import proposal_offsets
 
-    g, _ = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
+    g = map_of([(3.0, 2.5, 0.0), (5.0, 2.6, 0.3), (8.0, 2.4, -0.2)])
     r, a = scan_at((6.0, 2.5, 0.1))
     return (g, used_beams(r, a, 30.0, 29.0, 0, RES), proposal_offsets(Config()) * spread,
             np.array([0.2, -0.1, 0.05]))
