@@ -83,6 +83,8 @@ class Config:
     # ---- after the filter
     refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
     loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
+    loopClosureOnline: bool = _p(True, FILTER, 'with loopClosure: close loops while filtering too; the particles '
+                                 'take the corrected path when a closure moves it')
 
     # ---- fixed choices: named here, not keys. Each was a switch or a tuning that the measurements across the
     # logs and the simulator's worlds left at one value (docs/design.md says why, one paragraph each) ----------

@@ -226,6 +226,25 @@ class ParticleFilter:
         if idx.shape[0] != self._all.shape[0]:
             self._all = np.arange(idx.shape[0], dtype=np.int64)
 
+    def restart(self, scans: np.ndarray, poses: np.ndarray, grid: GridSet) -> None:
+        """Every particle on one path (update scan indices ``scans``, ``poses``) and one map ``grid`` (a
+        GridSet of one map, shared copy-on-write), at the path's last pose, weights even: the online loop
+        closure's corrected hypothesis replacing the particles' (rbpf.onlineloops)."""
+        self.tiles_peak_before = max(getattr(self, "tiles_peak_before", 0), self.grids.peak_in_use)
+        self.grids.discard()
+        grid.fork(np.zeros(self.n, dtype=np.int64))
+        self.grids = grid
+        tree = PathTree()
+        node = np.full(1, -1, dtype=np.int64)
+        for k in range(scans.shape[0]):
+            node = tree.extend(node, poses[k][None], int(scans[k]))
+        self.tree = tree
+        self.nodes = np.full(self.n, node[0], dtype=np.int64)
+        self.poses = np.tile(poses[-1], (self.n, 1))
+        self.logw = np.zeros(self.n)
+        self.acc = np.zeros(self.n)
+        self._prune_at = 64 * self.n
+
     def best(self) -> int:
         return int(np.argmax(self.acc))
 

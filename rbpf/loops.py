@@ -94,6 +94,8 @@ class LoopCloser:
     """The back end over one path: ``poses`` (N, 3) of its updates, ``points[k]`` the robot-frame points of
     update k."""
 
+    quick = False     # the online closer (rbpf.onlineloops) confirms an estimate without the wide search
+
     def __init__(self, poses: np.ndarray, points):
         self.points = points
         self.n = poses.shape[0]
@@ -228,6 +230,11 @@ class LoopCloser:
                 continue
             self.tried += 1
             guess = relative(p[c], p[i])
+            if self.quick:
+                held = self._holds(pyr, query, guess)
+                if held is not None:
+                    found |= self._confirm(i, c, guess, held)
+                    continue
             x, y, t, score = cm.match(pyr, query, guess, float(half[o]), float(half_t[o]), MIN_SCORE)
             if score < MIN_SCORE or self._ambiguous(pyr, query, (x, y, t), score):
                 continue       # a slide along a plain corridor explains it as well: where, it cannot say
@@ -270,6 +277,20 @@ class LoopCloser:
     def _add_closure(self, i, c, z, score):
         e = self.graph.add(c, i, z, LOOP_SIGMA)
         self.closures.append((i, c, e, score))
+
+    def _holds(self, pyr, query, guess):
+        """The score of the best match within _LOCAL_WINDOW of the estimate ``guess`` where it explains the
+        query well (MIN_SCORE) and lies within AGREE_XY_FINE / AGREE_THETA_FINE of it, else None: the wide
+        search would only confirm the estimate."""
+        pts = np.ascontiguousarray(query.T)
+        x, y, t, score = cm.branch_and_bound(pyr.levels, cm.geometry(pyr), pts, np.asarray(guess, dtype=np.float64),
+                                             _LOCAL_WINDOW, MIN_SCORE)
+        if score < MIN_SCORE:
+            return None
+        d = relative(guess, np.array([x, y, t]))
+        if math.hypot(d[0], d[1]) > AGREE_XY_FINE or abs(d[2]) > AGREE_THETA_FINE:
+            return None
+        return score
 
     def _local_best(self, pyr, query, pose) -> float:
         pts = np.ascontiguousarray(query.T)

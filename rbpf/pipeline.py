@@ -74,6 +74,8 @@ class RunJob:
         self.range_notes = []
         self.lag = None
         self.interrupted = None
+        self.online = None
+        self.online_note = None
 
     def run(self) -> dict:
         from rbpf.outputs import output_dir
@@ -178,6 +180,11 @@ class RunJob:
         bar = progress_bar("run", self.log, cfg, self.progress)
         stamps, odom = [], []
         cache = ScanCache()
+        online = None
+        if cfg.loopClosure and cfg.loopClosureOnline:
+            from rbpf.onlineloops import FilterLoops
+
+            online = FilterLoops(cfg, cache.items)
         # LLVM's code pages, read in to load the kernels, dropped once the kernels are loaded (rbpf.pages): a
         # process-wide change, made only when the caller asks (the CLI does, unless --keep-llvm-pages)
         pages = CompilerPages(self.release_compiler_pages)
@@ -205,6 +212,12 @@ class RunJob:
             stamps.append(scan.stamp_str)
             odom.append(scan.odom)
             cache.add(scan)
+            if online is not None and due and k >= start:
+                if cache.full:                  # the closer reads the kept scans: past the budget, the end's alone
+                    self.online_note = "the log's scans outgrew the scan store: loops closed at the end only"
+                    online = None
+                else:
+                    online.after_update(pf)
             t = time.perf_counter()
         if self.stop:
             # keep what was computed: the outputs are written for the scans processed so far, and a
@@ -215,6 +228,9 @@ class RunJob:
         bar.update(last_k + 1)
         bar.close()
         pf.times["read"] = t_read
+        if online is not None:
+            pf.times["loops_online"] = online.seconds
+        self.online = online
         if hasattr(reader, "seconds"):            # kiss-icp odometry (inside the read time)
             pf.times["odometry"] = reader.seconds
         return {"pf": pf, "stamps": stamps, "odom": np.array(odom), "neff": np.array(history["neff"]),

@@ -59,6 +59,7 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
     pf, cfg = st["pf"], job.cfg
     ne = st["neff"]
     anc, depletion = ancestry(st["ancestors"])
+    tiles = max(pf.grids.peak_in_use, getattr(pf, "tiles_peak_before", 0))   # over the restarts on corrected paths
     return {
         "odometry_warning": still_odometry(cfg, st["odom"], pf.updates) or job.odometry_note,
         "ancestors": anc,
@@ -73,8 +74,9 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
         "neff": {"mean": float(ne.mean()), "min": float(ne.min()), "last": float(ne[-1])} if ne.size else {},
         "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
         "read": st["stats"].as_dict(), "map": info, "map_quality": quality,
-        "tiles_peak": pf.grids.peak_in_use, "tile_bytes": pf.grids.tile_bytes,
-        "maps_mb_peak": pf.grids.peak_in_use * pf.grids.tile_bytes / 2**20, "stages_s": dict(pf.times),
+        "loop_closure_online": (None if job.online is None else job.online.summary()) or job.online_note,
+        "tiles_peak": tiles, "tile_bytes": pf.grids.tile_bytes,
+        "maps_mb_peak": tiles * pf.grids.tile_bytes / 2**20, "stages_s": dict(pf.times),
         "interrupted": job.interrupted,
         # every log whose scans the trajectory covers, in order (a run continuing this one reads them again)
         "logs": ([] if job.previous is None else job.previous.logs) + [os.path.abspath(job.log)],
