@@ -229,26 +229,31 @@ class LoopCloser:
             if pyr is None:
                 continue
             self.tried += 1
-            guess = relative(p[c], p[i])
-            if self.quick:
-                held = self._holds(pyr, query, guess)
-                if held is not None:
-                    found |= self._confirm(i, c, guess, held)
-                    continue
-            x, y, t, score = cm.match(pyr, query, guess, float(half[o]), float(half_t[o]), MIN_SCORE)
-            if score < MIN_SCORE or self._ambiguous(pyr, query, (x, y, t), score):
-                continue       # a slide along a plain corridor explains it as well: where, it cannot say
-            x, y, t, _ = cm.refine_pose(pyr.levels[0], cm.geometry(pyr), np.ascontiguousarray(query.T),
-                                        np.array([x, y, t]), np.array([0.5 * RES, 0.5 * RES / MAX_REACH, 3.0]))
-            z = np.array([x, y, t])
-            d = relative(guess, z)
-            if math.hypot(d[0], d[1]) <= AGREE_XY_FINE and abs(d[2]) <= AGREE_THETA_FINE:
-                z = guess      # the match confirms the estimate: the refinement does the rest
-            elif math.hypot(x - guess[0], y - guess[1]) > AMBIGUITY_SHIFT and \
-                    self._local_best(pyr, query, guess) >= AMBIGUITY * score:
-                continue       # the estimate explains the query nearly as well: the far match is an alias
-            found |= self._confirm(i, c, z, score)
+            m = self._match(i, c, pyr, query, relative(p[c], p[i]), float(half[o]), float(half_t[o]))
+            if m is not None:
+                found |= self._confirm(i, c, *m)
         return found
+
+    def _match(self, i, c, pyr, query, guess, half, half_t):
+        """(z, score): where the query of node i lies in submap c's frame, searched within ``half`` m and
+        ``half_t`` rad of ``guess``; None where no match counts."""
+        if self.quick:
+            held = self._holds(pyr, query, guess)
+            if held is not None:
+                return guess, held
+        x, y, t, score = cm.match(pyr, query, guess, half, half_t, MIN_SCORE)
+        if score < MIN_SCORE or self._ambiguous(pyr, query, (x, y, t), score):
+            return None        # a slide along a plain corridor explains it as well: where, it cannot say
+        x, y, t, _ = cm.refine_pose(pyr.levels[0], cm.geometry(pyr), np.ascontiguousarray(query.T),
+                                    np.array([x, y, t]), np.array([0.5 * RES, 0.5 * RES / MAX_REACH, 3.0]))
+        z = np.array([x, y, t])
+        d = relative(guess, z)
+        if math.hypot(d[0], d[1]) <= AGREE_XY_FINE and abs(d[2]) <= AGREE_THETA_FINE:
+            return guess, score    # the match confirms the estimate: the refinement does the rest
+        if math.hypot(x - guess[0], y - guess[1]) > AMBIGUITY_SHIFT and \
+                self._local_best(pyr, query, guess) >= AMBIGUITY * score:
+            return None        # the estimate explains the query nearly as well: the far match is an alias
+        return z, score
 
     def _confirm(self, i, c, z, score) -> bool:
         """A match becomes a closure only when another, from a query at least QUERY_STEP away, implies the same

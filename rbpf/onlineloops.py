@@ -29,6 +29,10 @@ from rbpf.poses import compose, relative, wrap
 
 APPLY_XY = 0.20        # m: the particles take the graph's path when a closure moves the newest pose this far ...
 APPLY_THETA = 0.03     # rad: ... or turns it this much
+# a query made again after the best path's tail changed takes the earlier outcome for the same pair of scans
+# where the query's stretch, the estimate and the window are as they were to within these
+RECALL_XY, RECALL_THETA = 0.02, 0.005    # m, rad: the stretch's end seen from its start; the estimate
+RECALL_WINDOW = 0.25                       # m the window may have grown
 
 
 class OnlineCloser(LoopCloser):
@@ -56,6 +60,21 @@ class OnlineCloser(LoopCloser):
         self.tried = 0
         self.rejected = 0
         self.applied = 0
+        self.recalled = 0
+        self._memo = {}
+
+    def _match(self, i, c, pyr, query, guess, half, half_t):
+        """The loop closer's match, or the outcome of the same query made before (:data:`RECALL_XY`)."""
+        lo = self._span(i, QUERY_PATH, 0.0).start
+        stretch = relative(self.graph.poses[lo], self.graph.poses[i])
+        key = (int(self.scan_idx[i]), int(self.scan_idx[c]), int(self.scan_idx[lo]))
+        old = self._memo.get(key)
+        if old is not None and _near(old[0], stretch) and _near(old[1], guess) and half <= old[2] + RECALL_WINDOW:
+            self.recalled += 1
+            return old[3]
+        out = super()._match(i, c, pyr, query, guess, half, half_t)
+        self._memo[key] = (stretch, guess, half, out)
+        return out
 
     # ---- following the path
     def _common(self, scan_idx, raw) -> int:
@@ -149,8 +168,12 @@ class OnlineCloser(LoopCloser):
         return self.graph.poses.copy()
 
     def summary(self) -> dict:
-        return {"closures": len(self.closures), "tried": self.tried, "rejected": self.rejected,
-                "applied": self.applied}
+        return {"closures": len(self.closures), "tried": self.tried, "recalled": self.recalled,
+                "rejected": self.rejected, "applied": self.applied}
+
+
+def _near(a, b) -> bool:
+    return math.hypot(a[0] - b[0], a[1] - b[1]) <= RECALL_XY and abs(wrap(a[2] - b[2])) <= RECALL_THETA
 
 
 class FilterLoops:
