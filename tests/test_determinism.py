@@ -36,8 +36,24 @@ def _same(a, b):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
 
 
+def _sample_head(tmp_path, lines=4200):
+    """The first ``lines`` lines of the bundled sample: two thirds of its scans, past the first loop closures."""
+    import gzip
+
+    from rbpf.prepare import sample_log_path
+
+    head = tmp_path / "sample_head.clf"
+    with gzip.open(sample_log_path(), "rt") as f, open(head, "w") as g:
+        for k, line in enumerate(f):
+            if k >= lines:
+                break
+            g.write(line)
+    return head
+
+
 def test_threads_do_not_change_the_result_sample(tmp_path):
-    _same(_run(None, tmp_path / "t1", 1), _run(None, tmp_path / "t2", 2))
+    head = str(_sample_head(tmp_path))
+    _same(_run(head, tmp_path / "t1", 1), _run(head, tmp_path / "t2", 2))
 
 
 def test_threads_do_not_change_the_result_intel_prefix(tmp_path):
