@@ -22,8 +22,8 @@ from collections import OrderedDict
 
 import numpy as np
 
-from rbpf.loops import (LOOP_SIGMA, QUERY_PATH, QUERY_STEP, SEQ_PER_M, SEQ_SIGMA, SUBMAP_PATH, SUBMAP_STEP,
-                        LoopCloser, robot_points)
+from rbpf.loops import (LOOP_SIGMA, QUERY_PATH, QUERY_STEP, RESWEEP, SEQ_PER_M, SEQ_SIGMA, SUBMAP_PATH,
+                        SUBMAP_STEP, LoopCloser, robot_points)
 from rbpf.posegraph import PoseGraph
 from rbpf.poses import compose, relative, wrap
 
@@ -61,6 +61,7 @@ class OnlineCloser(LoopCloser):
         self.rejected = 0
         self.applied = 0
         self.recalled = 0
+        self.resweeps = 0
         self._memo = {}
 
     def _match(self, i, c, pyr, query, guess, half, half_t):
@@ -164,12 +165,19 @@ class OnlineCloser(LoopCloser):
         if math.hypot(p[0] - r[0], p[1] - r[1]) < APPLY_XY and abs(wrap(p[2] - r[2])) < APPLY_THETA:
             return None
         self.applied += 1
+        moved = float(np.hypot(*(self.graph.poses[:, :2] - self.raw[:, :2]).T).max())
         self.raw = self.graph.poses.copy()       # the filter's path is the graph's from now on
+        if moved > RESWEEP:
+            # as the back end does: the path is walked again from the corrected poses, where the stretches
+            # the graph only bent into place can now be matched within small windows (closed pairs stay)
+            self.queries, self.pending = [], []
+            self._cache.clear()
+            self.resweeps += 1
         return self.graph.poses.copy()
 
     def summary(self) -> dict:
         return {"closures": len(self.closures), "tried": self.tried, "recalled": self.recalled,
-                "rejected": self.rejected, "applied": self.applied}
+                "rejected": self.rejected, "applied": self.applied, "resweeps": self.resweeps}
 
 
 def _near(a, b) -> bool:

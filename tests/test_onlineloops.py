@@ -70,28 +70,35 @@ def test_the_closer_closes_the_loop_as_the_path_grows(two_loops):
 
 
 def test_truncation_keeps_the_graph_a_fresh_build_would_have(two_loops):
-    """A tail replaced: the graph's chain edges are those of a closer fed the new path at once, and the
-    closures kept are the ones between nodes both paths share."""
+    """A tail replaced: what depended on the old tail goes (closures, queries); the chain's edges keep what
+    the filter measured before the cut and take the new tail's increments after it, as a closer fed the new
+    path at once has them."""
     idx, raw, _, scans = _updates(two_loops)
     n = len(idx)
     a = OnlineCloser(30.0, 30.0)
-    a.step(idx[:n], raw[:n], scans)
-    other = raw.copy()
+    a.step(idx, raw, scans)
+    assert a.closures
+    other = a.raw.copy()                  # the path the filter holds now (the graph's, where it took it)
     m = n - 25
     other[m:] += 0.05
-    a.step(idx[:n], other, scans)
+    assert a._common(idx, other) == m
+    before = np.array([z for z, _ in a.seq])
+    a._truncate(m)
+    assert a.n == m and a.graph.poses.shape[0] == m and len(a.points) == m
+    assert all(q < m and c < m for q, c, _, _ in a.closures) and all(q < m for q in a.queries)
+    a._append(idx[m:], other[m:], scans)
     b = OnlineCloser(30.0, 30.0)
-    b._append(idx[:n], other, scans)
+    b._append(idx, other, scans)
     assert a.n == b.n == n
-    assert np.allclose(np.array([z for z, _ in a.seq]), np.array([z for z, _ in b.seq]), atol=1e-12)
+    seq = np.array([z for z, _ in a.seq])
+    assert np.array_equal(seq[:m - 1], before[:m - 1])
+    assert np.allclose(seq[m - 1:], np.array([z for z, _ in b.seq])[m - 1:], atol=1e-12)
     ij, z, _ = a.graph.edges()
     assert ij.shape[0] == n - 1 + len(a.closures)
     loops = {e for _, _, e, _ in a.closures}
     chain = np.array([k for k in range(ij.shape[0]) if k not in loops])
     assert (ij[chain, 1] - ij[chain, 0] == 1).all() and np.array_equal(np.sort(ij[chain, 0]), np.arange(n - 1))
-    assert np.allclose(z[chain][np.argsort(ij[chain, 0])], np.array([z for z, _ in b.seq]), atol=1e-12)
-    assert all(q < n and c < n for q, c, _, _ in a.closures)
-    assert all(q in a.queries or q < m for q, _, _, _ in a.closures)
+    assert np.array_equal(z[chain][np.argsort(ij[chain, 0])], seq)
 
 
 def test_filter_takes_the_corrected_path_where_its_particles_lose_the_loop(tmp_path):
