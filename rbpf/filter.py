@@ -198,6 +198,7 @@ class ParticleFilter:
         self.last_odom = None
         self.updates = 0
         self.resamplings = 0
+        self.tiles_peak_before = 0      # the most tiles in use by the maps that restart() replaced
         self.times = defaultdict(float)
         self._all = np.arange(n, dtype=np.int64)
         self._patches = PatchSlots(min(n, CLIMB_GROUPS_PER_THREAD * numba.get_num_threads()))
@@ -230,7 +231,7 @@ class ParticleFilter:
         """Every particle on one path (update scan indices ``scans``, ``poses``) and one map ``grid`` (a
         GridSet of one map, shared copy-on-write), at the path's last pose, weights even: the online loop
         closure's corrected hypothesis replacing the particles' (rbpf.onlineloops)."""
-        self.tiles_peak_before = max(getattr(self, "tiles_peak_before", 0), self.grids.peak_in_use)
+        self.tiles_peak_before = max(self.tiles_peak_before, self.grids.peak_in_use)
         self.grids.discard()
         grid.fork(np.zeros(self.n, dtype=np.int64))
         self.grids = grid

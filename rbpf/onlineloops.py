@@ -88,7 +88,7 @@ class OnlineCloser(LoopCloser):
         if m >= self.n:
             return
         cut = self.dist[m]
-        zs = {e: self.graph._z[e] for _, _, e, _ in self.closures}
+        zs = {e: self.graph.measurement(e) for _, _, e, _ in self.closures}
         kept = [(q, c, zs[e], s) for q, c, e, s in self.closures if q < m and c < m]
         self.pending = [p for p in self.pending if p[0] < m and p[1] < m]
         self.queries = [q for q in self.queries if q < m]

@@ -39,6 +39,10 @@ class PoseGraph:
         self._z = [self._z[k] for k in keep]
         self._s = [self._s[k] for k in keep]
 
+    def measurement(self, k: int) -> np.ndarray:
+        """z of edge k."""
+        return self._z[k]
+
     def edges(self):
         return (np.array(self._ij, dtype=np.int64).reshape(-1, 2), np.array(self._z).reshape(-1, 3),
                 np.array(self._s).reshape(-1, 3))

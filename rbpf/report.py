@@ -59,7 +59,7 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
     pf, cfg = st["pf"], job.cfg
     ne = st["neff"]
     anc, depletion = ancestry(st["ancestors"])
-    tiles = max(pf.grids.peak_in_use, getattr(pf, "tiles_peak_before", 0))   # over the restarts on corrected paths
+    tiles = max(pf.grids.peak_in_use, pf.tiles_peak_before)   # over the restarts on corrected paths
     return {
         "odometry_warning": still_odometry(cfg, st["odom"], pf.updates) or job.odometry_note,
         "ancestors": anc,
