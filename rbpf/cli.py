@@ -346,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--poses", default="odometry", metavar="odometry|FILE",
                    help="'odometry' (default) or a 't x y theta' trajectory file (e.g. a run's trajectory.txt)")
     _config_options(s, ("map", "input"))
+    s.add_argument("--model", dest="cfg_mapModel", metavar="inverse|forward", default=None,
+                   help="the same as --mapModel: 'inverse' (log-odds) or 'forward' (the MAP map of a beam model)")
     s.set_defaults(func=cmd_map)
 
     s = sub.add_parser("odometry", help="scan-matching-only trajectory (kiss-icp) and its map")
@@ -418,7 +420,7 @@ def _simulate_parser(sub) -> None:
     s.add_argument("--loops", type=int, default=2, help="times round the loop")
     s.add_argument("--beams", type=int, default=181)
     s.add_argument("--fov", type=float, default=180.0, help="field of view (degrees)")
-    s.add_argument("--world", default="ring", choices=["ring", "corridor", "hall"],
+    s.add_argument("--world", default="ring", choices=["ring", "corridor", "hall", "partitions"],
                    help="ring: a ring corridor with pillars (24 x 16 m); corridor: a 60 x 12 m loop of plain 2 m "
                    "corridors; hall: a 40 x 30 m hall with six pillars")
     s.add_argument("--exact-odometry", action="store_true", help="odometry equal to the ground truth")

@@ -22,6 +22,8 @@ except ModuleNotFoundError:  # pragma: no cover - 3.10
 
 # the motion inputs: the log's wheel odometry, kiss-icp's registration, kiss-icp seeded by the wheels, none
 ODOMETRY_SOURCES = ("wheel", "kiss-icp", "fused", "none")
+# the final map: the inverse sensor model's log-odds, or the MAP map of a forward (beam) model (rbpf.forward)
+MAP_MODELS = ("inverse", "forward")
 
 # the groups of rbpf run --help
 FILTER, MOTION, MATCHING, PROPOSAL = "filter", "motion", "scan matching", "proposal and resampling"
@@ -47,6 +49,8 @@ class Config:
     maxUrange: float | None = _p(None, MAP, 'rays are cut here (m; from the log when not set)')
     lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
     lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
+    mapModel: str = _p("inverse", MAP, "the final map: 'inverse' (log-odds of the inverse sensor model) or "
+                       "'forward' (the map that best explains every beam under a beam model; slower)")
     # ---- the scan score
     sigma: float = _p(0.05, MATCHING, "the climb's score exp(-d^2 / (2 sigma^2)), annealed (m)")
     lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
@@ -98,7 +102,6 @@ class Config:
     cvSmoothTurn = 5
     tileShift = 5                # tiles of 32 x 32 cells
     fitFrom = 2                  # many particles: the fit takes over after this many of the climb's halvings
-    mapModel = "logodds"         # the final map's cells: log-odds (not hits / visits)
     kissThreads = 1              # kiss-icp on one thread (the filter's kernels take the cores)
     kissVoxel = None             # kiss-icp's voxel: from the laser's range
     lPrior = 0.0                 # log-odds of a cell never seen
@@ -158,6 +161,7 @@ class Config:
             ("lskip", self.lskip >= 0, "must be >= 0"),
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("odometry", self.odometry in ODOMETRY_SOURCES, "must be " + ", ".join(f"'{x}'" for x in ODOMETRY_SOURCES)),
+            ("mapModel", self.mapModel in MAP_MODELS, "must be " + ", ".join(f"'{x}'" for x in MAP_MODELS)),
         ]
         if self.laserPose:
             try:

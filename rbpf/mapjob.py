@@ -60,6 +60,7 @@ class MapJob:
         which = np.zeros(1, dtype=np.int64)
         n = 0
         self.stamps, self.odom = [], []
+        self.kept = [] if self.cfg.mapModel == "forward" else None     # (stamp, scan, pose): the forward map's input
         for k, s in enumerate(reader):
             pose = s.odom if traj is None else traj.get(s.stamp_str)
             if pose is None:
@@ -68,6 +69,8 @@ class MapJob:
                 self.stamps.append(s.stamp_str)
                 self.odom.append(s.odom)
             integrate_scan(grids, which, pose[None], s.laser_pose, s.ranges, s.angles, model)
+            if self.kept is not None:
+                self.kept.append((s.stamp_str, s, pose))
             n += 1
             bar.update(k + 1)
         bar.close()
@@ -79,14 +82,23 @@ class MapJob:
         from rbpf.maps import dense_map, map_quality
         from rbpf.outputs import write_json, write_map, write_text, write_trajectory
 
-        prob, origin = dense_map(grids, 0, self.cfg.mapModel)
+        forward = None
+        if self.kept is not None:           # the MAP map of the beam model, started from the inverse map
+            from rbpf.forward import build, write_residuals
+
+            stamps, scans, poses = zip(*self.kept) if self.kept else ((), (), ())
+            built = build(grids, scans, poses, self.cfg)
+            prob, origin = built.prob, built.origin
+            forward = {**built.info, **write_residuals(self.out_dir, built, list(stamps), self.cfg.delta)}
+        else:
+            prob, origin = dense_map(grids, 0)
         info = write_map(self.out_dir, prob, origin, self.cfg.delta)
         if self.stamps:                 # raw odometry: its trajectory too, for rbpf eval and rbpf compare
             write_trajectory(self.out_dir, self.stamps, np.array(self.odom))
         write_text(os.path.join(self.out_dir, "config.toml"), self.cfg.to_toml())
         metrics = {"log": self.log, "poses": self.poses, "scans_integrated": n, "read": stats.as_dict(),
                    "map": info, "map_quality": map_quality(prob), "wall_s": wall,
-                   "tiles": grids.tiles_in_use, "map_bytes": grids.nbytes_in_use(),
+                   "tiles": grids.tiles_in_use, "map_bytes": grids.nbytes_in_use(), "forward_model": forward,
                    "ranges": {"maxRange": self.cfg.maxRange, "maxUrange": self.cfg.maxUrange,
                               "why": "; ".join(self.range_notes) or "set by the configuration"}}
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)

@@ -306,16 +306,29 @@ class RunJob:
         pf.grids.discard()
         t0 = time.perf_counter()
         grids = final_map(st["scans"], cfg, upd_scans, upd_poses, self.skip_bad_lines)
+        built = None
+        if cfg.mapModel == "forward":
+            # the MAP map of the beam model from the same scans and poses; the refinement matches against it
+            from rbpf.forward import build, restate
+
+            built = build(grids, upd_scans_read(), upd_poses, cfg)
+            restate(grids, built)
         pf.times["final_map"] = time.perf_counter() - t0
         if cfg.refineScans:
             t1 = time.perf_counter()
             traj = self._refine(grids, upd_scans_read(), upd_scans, traj, st)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
-        prob, origin = crop_to_evidence(*dense_map(grids, 0, cfg.mapModel), cfg.delta)
+        prob, origin = crop_to_evidence(*((built.prob, built.origin) if built else dense_map(grids, 0)), cfg.delta)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
+        forward = None
+        if built is not None:
+            from rbpf.forward import write_residuals
+
+            stamps = [st["stamps"][int(k)] for k in upd_scans]
+            forward = {**built.info, **write_residuals(self.out_dir, built, stamps, cfg.delta)}
         self._picture(prob, origin, traj, st)
         last = int(upd_scans[-1])
         self.viz.finish(pf, last, float(st["stamps"][last]), prob, origin, cfg.delta)
         write_text(os.path.join(self.out_dir, "config.toml"), cfg.to_toml())
-        return run_metrics(self, st, best, loops_info, info, map_quality(prob))
+        return {**run_metrics(self, st, best, loops_info, info, map_quality(prob)), "forward_model": forward}

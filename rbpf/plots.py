@@ -180,3 +180,22 @@ def compare_figure(path, panels, overlay_rgb, extent, limits, colours) -> list:
     dpi = min(130.0, 1600.0 / (pw * cols))
     _save(fig, path, dpi=dpi)
     return titles
+
+
+def residual_plot(path, prob, origin, resolution, hx, hy, nx, ny, title: str) -> None:
+    """A PNG at ``path``: the map with the points ``(hx, hy)`` (red) and ``(nx, ny)`` (blue) over it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h, w = prob.shape
+    aspect = h / max(w, 1)
+    fig, ax = plt.subplots(figsize=(12.0, float(np.clip(12.0 * aspect, 4.0, 14.0)) + 0.8), constrained_layout=True)
+    span = _draw_map(ax, prob, origin, resolution)
+    ax.plot(hx, hy, ".", color="tab:red", ms=2, label=f"readings the map explains worst ({len(hx)})")
+    ax.plot(nx, ny, ".", color="tab:blue", ms=2, label=f"no-returns through a wall of the map ({len(nx)})")
+    _scale_bar(ax, span)
+    ax.legend(loc="upper right", fontsize=9)
+    ax.set_title(title, fontsize=10)
+    _save(fig, path, dpi=130)

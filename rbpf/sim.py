@@ -47,7 +47,8 @@ class SimConfig:
     delta: float = 0.05
     t0: float = 1000.0
     offset: tuple = (0.0, 0.0)           # shift of the whole world (walls at whole metres lie on cell edges)
-    world: str = "ring"                  # "ring", "corridor" (a 60 m loop of plain 2 m corridors), "hall" (40 x 30 m)
+    world: str = "ring"                  # "ring", "corridor" (a 60 m loop of plain 2 m corridors), "hall" (40 x 30 m),
+                                         # "partitions" (30 x 18 m, thin walls seen from both sides)
     robotlaser: bool = False             # write ROBOTLASER1 lines even for a 180-degree laser
     range_field: float | None = None     # the max_range field of ROBOTLASER1 lines (default max_range)
     no_return_codes: tuple = (NO_RETURN,)   # a no-return reading is one of these, drawn at random
@@ -59,13 +60,15 @@ WAYPOINTS = {
     "ring": [(3.0, 2.5), (21.0, 2.5), (21.0, 13.5), (3.0, 13.5)],
     "corridor": [(1.0, 1.0), (59.0, 1.0), (59.0, 11.0), (1.0, 11.0)],
     "hall": [(5.0, 5.0), (35.0, 5.0), (35.0, 25.0), (5.0, 25.0)],
+    "partitions": [(4.0, 4.5), (26.0, 4.5), (26.0, 13.5), (4.0, 13.5)],
 }
 
 
 def world_segments(offset=(0.0, 0.0), world: str = "ring") -> np.ndarray:
     """The walls (metres) of ``world``, shifted by ``offset``: "ring", a ring corridor round a central block
     with pillars and wall stubs; "corridor", a 60 x 12 m loop of 2 m corridors with nothing on their walls (the
-    matcher cannot tell where along a corridor it is); "hall", a 40 x 30 m hall with six pillars."""
+    matcher cannot tell where along a corridor it is); "hall", a 40 x 30 m hall with six pillars; "partitions", a 30 x 18 m hall whose thin, slanted walls the robot
+    sees from both sides."""
     segs = []
 
     def box(x0, y0, x1, y1):
@@ -80,8 +83,14 @@ def world_segments(offset=(0.0, 0.0), world: str = "ring") -> np.ndarray:
         for cx, cy in ((12.0, 12.0), (28.0, 12.0), (12.0, 18.0), (28.0, 18.0), (20.0, 9.0), (20.0, 21.0)):
             box(cx - 0.3, cy - 0.3, cx + 0.3, cy + 0.3)
         return _shifted(segs, offset)
+    if world == "partitions":
+        box(0.0, 0.0, 30.0, 18.0)
+        # thin walls (no thickness) the robot sees from both sides, slanted against the grid
+        segs.extend([(7.0, 8.7, 23.0, 9.4), (9.0, 0.0, 10.0, 2.2), (20.0, 18.0, 19.2, 15.9),
+                     (0.0, 11.0, 2.1, 10.3), (30.0, 6.0, 27.9, 6.9), (15.0, 11.6, 16.4, 12.3)])
+        return _shifted(segs, offset)
     if world != "ring":
-        raise ValueError(f"unknown world {world!r}: 'ring', 'corridor' or 'hall'")
+        raise ValueError(f"unknown world {world!r}: 'ring', 'corridor', 'hall' or 'partitions'")
 
     box(0.0, 0.0, 24.0, 16.0)
     box(6.0, 5.0, 18.0, 11.0)

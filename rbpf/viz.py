@@ -268,10 +268,10 @@ class RerunViz:
             sp = split_nodes(pf.tree, pf.nodes, pf.nodes[best])
             self.rec.log("world/ancestry/splits", rr.Points2D(pf.tree.pose[sp, :2], radii=0.1,
                                                               colors=[60, 200, 255]))
-            self._log_thumb("world/map", pf.grids, best, pf.cfg.mapModel)
+            self._log_thumb("world/map", pf.grids, best, "logodds")
             order = np.argsort(-w, kind="stable")[:n_top]
             for r, i in enumerate(order):
-                self._log_thumb(f"particles/{r}/map", pf.grids, int(i), pf.cfg.mapModel)
+                self._log_thumb(f"particles/{r}/map", pf.grids, int(i), "logodds")
                 self.rec.log(f"particles/{r}/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[i])],
                                                                     colors=[255, 160, 40], radii=0.03))
                 self.rec.log(f"particles/{r}/info", rr.TextDocument(

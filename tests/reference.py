@@ -8,24 +8,7 @@ STOP_LO = math.log(0.65 / 0.35)   # written out here: the reference does not imp
 
 def ray_cells_ref(u0, v0, u1, v1):
     """Cells whose open square the segment crosses with positive length, ordered along the segment."""
-    cells = []
-    i0, i1 = sorted((math.floor(u0), math.floor(u1)))
-    j0, j1 = sorted((math.floor(v0), math.floor(v1)))
-    du, dv = u1 - u0, v1 - v0
-    for i in range(i0, i1 + 1):
-        for j in range(j0, j1 + 1):
-            lo, hi = 0.0, 1.0
-            for p, d, a in ((u0, du, i), (v0, dv, j)):
-                if d == 0.0:
-                    if not (a <= p < a + 1):
-                        lo, hi = 1.0, 0.0
-                    continue
-                ta, tb = (a - p) / d, (a + 1 - p) / d
-                lo, hi = max(lo, min(ta, tb)), min(hi, max(ta, tb))
-            if hi - lo > 1e-12 or (i == math.floor(u0) and j == math.floor(v0)):
-                cells.append((lo, i, j))
-    cells.sort()
-    return [(i, j) for _, i, j in cells]
+    return [(i, j) for _, _, i, j in _chords(u0, v0, u1, v1, keep_start=True)]
 
 
 def logodds_update_ref(l_prev, hit, l_occ, l_free, l_0, l_min, l_max):
@@ -219,3 +202,96 @@ def propose_ref(cells, res, prev, moved, mode, score, offsets, gauss, inc, log_d
     new = np.array(mode, dtype=float) + mu + z
     new[2] = (new[2] + math.pi) % (2 * math.pi) - math.pi
     return new, a.max() + math.log(w.sum() / len(offsets)), True
+
+
+def _chords(u0, v0, u1, v1, keep_start=False):
+    """(t_in, t_out, i, j) of every cell the segment crosses with positive length (t along it, 0..1), in order;
+    ``keep_start``: the start cell even where the segment leaves it at once."""
+    out = []
+    i0, i1 = sorted((math.floor(u0), math.floor(u1)))
+    j0, j1 = sorted((math.floor(v0), math.floor(v1)))
+    du, dv = u1 - u0, v1 - v0
+    for i in range(i0, i1 + 1):
+        for j in range(j0, j1 + 1):
+            lo, hi = 0.0, 1.0
+            for p, d, a in ((u0, du, i), (v0, dv, j)):
+                if d == 0.0:
+                    if not (a <= p < a + 1):
+                        lo, hi = 1.0, 0.0
+                    continue
+                ta, tb = (a - p) / d, (a + 1 - p) / d
+                lo, hi = max(lo, min(ta, tb)), min(hi, max(ta, tb))
+            if hi - lo > 1e-12 or (keep_start and i == math.floor(u0) and j == math.floor(v0)):
+                out.append((lo, hi, i, j))
+    out.sort()
+    return out
+
+
+def beam_loglik_ref(z, noret, zstar, model):
+    """log p(z | z*) of the beam model written out: hit Gaussian, short exponential (normalised on [0, z*]),
+    random, and for a no-return the max mass plus the hit mass where nothing lies within range."""
+    w_hit, w_short, w_max, w_rand, sigma, lam, z_max = model
+    if noret:
+        return math.log(w_max + (w_hit if zstar is None else 0.0))
+    p = w_rand / z_max
+    if zstar is not None:
+        p += w_hit / (sigma * math.sqrt(2 * math.pi)) * math.exp(-0.5 * ((z - zstar) / sigma) ** 2)
+    if zstar is None or z < zstar:
+        norm = 1.0 if zstar is None else 1.0 - math.exp(-lam * zstar)
+        p += w_short * lam * math.exp(-lam * z) / norm
+    return math.log(p)
+
+
+def forward_map_ref(prob, origin, res, beams, band, reach, model, l0, occupied=0.65, max_sweeps=50):
+    """Table 9.3 by brute force: the candidate cells (within ``band`` cells of a hit's end cell, or occupied in
+    ``prob``) in row-major order, each set to the value with the higher objective, every beam through it
+    evaluated from scratch (its first occupied cell found by walking its whole ray); sweeps until none changes.
+    ``beams``: (ox, oy, dx, dy, z, noret). Returns (occupied cells as a set of (j, i), objective, sweeps)."""
+    h, w = len(prob), len(prob[0])
+    i0, j0 = round(origin[0] / res), round(origin[1] / res)
+    start = {(j, i) for j in range(h) for i in range(w) if prob[j][i] == prob[j][i] and prob[j][i] > occupied}
+    cand = set(start)
+    for ox, oy, dx, dy, z, noret in beams:
+        if noret:
+            continue
+        ci, cj = math.floor((ox + z * dx) / res) - i0, math.floor((oy + z * dy) / res) - j0
+        for jj in range(cj - band, cj + band + 1):
+            for ii in range(ci - band, ci + band + 1):
+                if 0 <= jj < h and 0 <= ii < w:
+                    cand.add((jj, ii))
+    rays = []
+    for ox, oy, dx, dy, z, noret in beams:
+        length = z if noret else z + reach
+        ray = []
+        for lo, hi, i, j in _chords(ox / res - i0, oy / res - j0, (ox + length * dx) / res - i0,
+                                    (oy + length * dy) / res - j0):
+            if (j, i) in cand:
+                ray.append(((j, i), 0.5 * (lo + hi) * length))
+        rays.append(ray)
+    occ = {c: c in start for c in cand}
+    through = {c: [] for c in cand}
+    for b, ray in enumerate(rays):
+        for c, _ in ray:
+            through[c].append(b)
+
+    def ll(b):
+        zstar = next((d for c, d in rays[b] if occ[c]), None)
+        return beam_loglik_ref(beams[b][4], beams[b][5], zstar, model)
+
+    sweeps = 0
+    for _ in range(max_sweeps):
+        sweeps += 1
+        changed = 0
+        for c in sorted(cand):
+            v = occ[c]
+            before = sum(ll(b) for b in through[c])
+            occ[c] = not v
+            after = sum(ll(b) for b in through[c])
+            if after - before + (l0 if not v else -l0) > 1e-9:
+                changed += 1
+            else:
+                occ[c] = v
+        if changed == 0:
+            break
+    total = sum(ll(b) for b in range(len(beams))) + l0 * sum(occ.values())
+    return {c for c, v in occ.items() if v}, total, sweeps

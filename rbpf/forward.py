@@ -1,0 +1,512 @@
+"""The MAP occupancy grid of a forward (beam) sensor model (``mapModel = "forward"``; Probabilistic Robotics
+9.4, Table 9.3; Thrun 2003, *Learning occupancy grid maps with forward sensor models*).
+
+The inverse model updates every cell on its own, so it cannot explain data that contradict each other: a
+wall seen from both sides comes out thick, a ray that grazes a wall erodes it. Here the map is one binary
+hypothesis m, and the map kept is the one that maximises
+
+    sum over beams of log p(z | x, m)  +  l0 * (number of occupied cells)
+
+where ``p(z | x, m)`` depends on the first occupied cell along the beam (its distance z*, Probabilistic
+Robotics 6.3): a mixture of a hit Gaussian round z*, unexpected short readings (exponential, before z*),
+no-returns, and random readings. A no-return (a reading at or beyond maxRange, or beyond maxUrange) is
+likely when no occupied cell lies within maxUrange along its ray, and a dropout otherwise.
+
+Optimisation is the seeds' coordinate ascent: each cell in turn takes the value (free or occupied) with the
+higher objective, sweeps repeat until no cell changes. The objective never decreases. Only cells within
+``BAND`` cells of some hit's end cell can raise it by being occupied (a cell farther from every end point
+only moves its beams' z* away from their readings), so those cells and the cells the inverse map holds as
+occupied are the ones optimised; every other cell is free. A flip changes only the beams through the cell:
+each beam keeps its candidate cells in order (distance along the beam) and the index of its first occupied
+one, so a flip costs the beams through that cell.
+
+The map starts from the inverse-model map (its occupied cells). The mixture's weights, the hit Gaussian's
+standard deviation and the short readings' rate are fitted to the log by expectation maximisation against
+that map (Probabilistic Robotics Table 6.2), a few passes over the beams; the prior ``l0`` is the log-odds
+of the inverse map's share of occupied cells among its observed ones.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from scanmatch.tiles import HITS, MX, MY, STATE
+
+BAND = 2                # cells round each hit's end cell whose occupancy is optimised
+SIGMA_FLOOR = 0.5       # the hit Gaussian's standard deviation at least this many cells (the cell's own size)
+MAX_SWEEPS = 50
+EM_PASSES = 10
+TOL = 1e-9              # a flip must raise the objective by more than this
+
+
+class BeamModel(NamedTuple):
+    """The beam model's mixture (Probabilistic Robotics 6.3): weights of hit, short, no-return (max) and
+    random readings; the hit Gaussian's standard deviation (m); the short readings' rate (1/m); the range of
+    the random readings (m)."""
+    w_hit: float = 0.7
+    w_short: float = 0.1
+    w_max: float = 0.05
+    w_rand: float = 0.15
+    sigma: float = 0.05
+    lam: float = 0.5
+    z_max: float = 30.0
+
+    def as_tuple(self):
+        return (float(self.w_hit), float(self.w_short), float(self.w_max), float(self.w_rand), float(self.sigma),
+                float(self.lam), float(self.z_max))
+
+
+class Rays(NamedTuple):
+    """The beams of a set of scans: origin (world, m), unit direction, measured range (m; maxUrange for a
+    no-return), no-return flag, and the scan each belongs to."""
+    ox: np.ndarray
+    oy: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    z: np.ndarray
+    noret: np.ndarray
+    scan: np.ndarray
+
+
+def collect_rays(scans, poses, max_range, max_urange) -> Rays:
+    """The beams of ``scans[k]`` (ranges, angles, laser_pose) taken at robot pose ``poses[k]``, as the mapper
+    reads them: NaN, inf and non-positive readings left out; a reading at or beyond ``max_range`` or beyond
+    ``max_urange`` a no-return, its ray cut at ``max_urange``."""
+    parts = []
+    for k, s in enumerate(scans):
+        if k >= len(poses):
+            break
+        r = np.asarray(s.ranges, dtype=np.float64)
+        a = np.asarray(s.angles, dtype=np.float64)
+        mount = np.asarray(s.laser_pose, dtype=np.float64)
+        px, py, pt = poses[k]
+        c, sn = math.cos(pt), math.sin(pt)
+        lx, ly, lt = px + c * mount[0] - sn * mount[1], py + sn * mount[0] + c * mount[1], pt + mount[2]
+        ok = np.isfinite(r) & (r > 0.0)
+        r, a = r[ok], a[ok]
+        nr = (r >= max_range) | (r > max_urange)
+        z = np.where(nr, max_urange, r)
+        n = r.shape[0]
+        parts.append((np.full(n, lx), np.full(n, ly), np.cos(lt + a), np.sin(lt + a), z, nr, np.full(n, k)))
+    if not parts:
+        e = np.zeros(0)
+        return Rays(e, e, e, e, e, np.zeros(0, dtype=np.bool_), np.zeros(0, dtype=np.int64))
+    cols = list(zip(*parts))
+    return Rays(*(np.concatenate(c).astype(t) for c, t in
+                  zip(cols, (np.float64, np.float64, np.float64, np.float64, np.float64, np.bool_, np.int64))))
+
+
+# ---- the beam model ------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def beam_loglik(z, noret, zstar, model):
+    """log p(z | z*) of one beam; ``zstar`` = inf where no occupied cell lies along its ray."""
+    w_hit, w_short, w_max, w_rand, sigma, lam, z_max = model
+    if noret:
+        return math.log(w_max + (w_hit if math.isinf(zstar) else 0.0))
+    p = w_rand / z_max
+    if not math.isinf(zstar):
+        e = (z - zstar) / sigma
+        p += w_hit * math.exp(-0.5 * e * e) / (sigma * 2.5066282746310002)
+    if z < zstar:
+        norm = 1.0 if math.isinf(zstar) else 1.0 - math.exp(-lam * zstar)
+        p += w_short * lam * math.exp(-lam * z) / norm
+    return math.log(p)
+
+
+# ---- the beams' candidate cells ----------------------------------------------------------------------
+@njit(cache=True, parallel=True)
+def _trace(rays, cand, geo, off, inc_cand, inc_d, fill):
+    """Walk every beam's ray cell by cell (Amanatides & Woo) from its origin to its length (its reading plus
+    ``reach`` m for a hit, maxUrange for a no-return) and count (``fill`` False) or write its candidate cells
+    in order: their index in ``inc_cand`` and the distance to the middle of the ray's chord through them."""
+    ox, oy, dx, dy, z, noret = rays
+    i0, j0, res, reach = geo
+    h, w = cand.shape
+    n = ox.shape[0]
+    for b in prange(n):
+        length = z[b] if noret[b] else z[b] + reach
+        u0 = ox[b] / res - i0
+        v0 = oy[b] / res - j0
+        i = int(math.floor(u0))
+        j = int(math.floor(v0))
+        ddx, ddy = dx[b], dy[b]
+        si = 1 if ddx > 0 else -1
+        sj = 1 if ddy > 0 else -1
+        tdx = res / abs(ddx) if ddx != 0.0 else math.inf
+        tdy = res / abs(ddy) if ddy != 0.0 else math.inf
+        tmx = ((i + 1 - u0) if ddx > 0 else (u0 - i)) * tdx if ddx != 0.0 else math.inf
+        tmy = ((j + 1 - v0) if ddy > 0 else (v0 - j)) * tdy if ddy != 0.0 else math.inf
+        t_in = 0.0
+        k = 0
+        while True:
+            t_out = min(tmx, tmy, length)
+            if 0 <= i < w and 0 <= j < h:
+                c = cand[j, i]
+                if c >= 0:
+                    if fill:
+                        inc_cand[off[b] + k] = c
+                        inc_d[off[b] + k] = 0.5 * (t_in + t_out)
+                    k += 1
+            if t_out >= length:
+                break
+            if tmx < tmy:
+                i += si
+                t_in = tmx
+                tmx += tdx
+            else:
+                j += sj
+                t_in = tmy
+                tmy += tdy
+        if not fill:
+            off[b + 1] = k
+
+
+@njit(cache=True)
+def _invert(off, inc_cand, n_cand):
+    """The incidences by candidate cell: cand_off (n_cand + 1), cand_inc (incidence indices), and the beam of
+    every incidence."""
+    nb = off.shape[0] - 1
+    inc_beam = np.empty(inc_cand.shape[0], dtype=np.int32)
+    for b in range(nb):
+        for k in range(off[b], off[b + 1]):
+            inc_beam[k] = b
+    cnt = np.zeros(n_cand + 1, dtype=np.int64)
+    for k in range(inc_cand.shape[0]):
+        cnt[inc_cand[k] + 1] += 1
+    cand_off = np.cumsum(cnt)
+    pos = cand_off[:-1].copy()
+    cand_inc = np.empty(inc_cand.shape[0], dtype=np.int32)
+    for k in range(inc_cand.shape[0]):
+        c = inc_cand[k]
+        cand_inc[pos[c]] = k
+        pos[c] += 1
+    return cand_off, cand_inc, inc_beam
+
+
+@njit(cache=True, parallel=True)
+def _first_and_loglik(off, inc_cand, inc_d, occ, z, noret, model, first, ll):
+    """Every beam's first occupied candidate (its index in the beam's list; the list's length where none) and
+    its log-likelihood."""
+    for b in prange(off.shape[0] - 1):
+        f = off[b + 1] - off[b]
+        for k in range(off[b], off[b + 1]):
+            if occ[inc_cand[k]]:
+                f = k - off[b]
+                break
+        first[b] = f
+        zs = inc_d[off[b] + f] if f < off[b + 1] - off[b] else math.inf
+        ll[b] = beam_loglik(z[b], noret[b], zs, model)
+
+
+@njit(cache=True)
+def _next_occupied(off, inc_cand, occ, b, start):
+    """The index (in beam b's list) of its first occupied candidate from ``start`` on, or the list's length."""
+    for k in range(off[b] + start, off[b + 1]):
+        if occ[inc_cand[k]]:
+            return k - off[b]
+    return off[b + 1] - off[b]
+
+
+@njit(cache=True, inline="always")
+def _after_flip(index, beams, occ, first, k, cur, model):
+    """Incidence k's beam after its cell (now ``cur``) flips: (affected, its new first occupied candidate,
+    its new log-likelihood). A cell turning occupied before the beam's first moves it there; the first
+    turning free moves it to the next occupied one along the beam."""
+    off, inc_cand, inc_d, _, _, inc_beam = index
+    z, noret = beams
+    b = inc_beam[k]
+    rel = k - off[b]
+    if cur == 0:
+        if rel >= first[b]:
+            return False, 0, 0.0
+        return True, rel, beam_loglik(z[b], noret[b], inc_d[k], model)
+    if rel != first[b]:
+        return False, 0, 0.0
+    nf = _next_occupied(off, inc_cand, occ, b, rel + 1)
+    zs = inc_d[off[b] + nf] if nf < off[b + 1] - off[b] else math.inf
+    return True, nf, beam_loglik(z[b], noret[b], zs, model)
+
+
+@njit(cache=True)
+def _sweep(index, beams, occ, first, ll, l0, model):
+    """One coordinate-ascent sweep over the candidate cells in order: each takes the value with the higher
+    objective. ``index`` = (off, inc_cand, inc_d, cand_off, cand_inc, inc_beam), ``beams`` = (z, noret).
+    Returns (flips, gain): the cells changed and the objective's rise."""
+    cand_off, cand_inc, inc_beam = index[3], index[4], index[5]
+    flips = 0
+    gain = 0.0
+    for c in range(occ.shape[0]):
+        cur = occ[c]
+        delta = -l0 if cur else l0
+        for p in range(cand_off[c], cand_off[c + 1]):
+            hit, _, new = _after_flip(index, beams, occ, first, cand_inc[p], cur, model)
+            if hit:
+                delta += new - ll[inc_beam[cand_inc[p]]]
+        if delta <= TOL:
+            continue
+        occ[c] = 1 - cur
+        flips += 1
+        gain += delta
+        for p in range(cand_off[c], cand_off[c + 1]):
+            k = cand_inc[p]
+            hit, nf, new = _after_flip(index, beams, occ, first, k, cur, model)
+            if hit:
+                first[inc_beam[k]] = nf
+                ll[inc_beam[k]] = new
+    return flips, gain
+
+
+@njit(cache=True)
+def _band(ex, ey, i0, j0, res, h, w, band, out):
+    """Mark the cells within ``band`` cells (a square) of each end point (ex, ey)."""
+    for b in range(ex.shape[0]):
+        i = int(math.floor(ex[b] / res)) - i0
+        j = int(math.floor(ey[b] / res)) - j0
+        for jj in range(max(j - band, 0), min(j + band + 1, h)):
+            for ii in range(max(i - band, 0), min(i + band + 1, w)):
+                out[jj, ii] = True
+
+
+# ---- the model's parameters -------------------------------------------------------------------------
+def fit_model(z, noret, zstar, z_max, res, passes=EM_PASSES, start=BeamModel()) -> BeamModel:
+    """The mixture fitted by expectation maximisation (Probabilistic Robotics Table 6.2) to the readings ``z``
+    given the expected ranges ``zstar`` (inf where none), the hit Gaussian's sigma at least SIGMA_FLOOR cells."""
+    m = start._replace(z_max=float(z_max))
+    hit = ~noret
+    has = np.isfinite(zstar)
+    zs = np.where(has, zstar, 0.0)
+    for _ in range(passes):
+        e = (z - zs) / m.sigma
+        p_hit = np.where(hit & has, m.w_hit * np.exp(-0.5 * e * e) / (m.sigma * math.sqrt(2 * math.pi)), 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.where(has, 1.0 - np.exp(-m.lam * zs), 1.0)
+            p_short = np.where(hit & (z < np.where(has, zs, np.inf)),
+                               m.w_short * m.lam * np.exp(-m.lam * z) / np.maximum(norm, 1e-12), 0.0)
+        p_rand = np.where(hit, m.w_rand / m.z_max, 0.0)
+        p_max = np.where(noret, m.w_max, 0.0)
+        p_hit = np.where(noret & ~has, m.w_hit, p_hit)      # the hit mass beyond range reads as a no-return
+        tot = p_hit + p_short + p_rand + p_max
+        tot = np.maximum(tot, 1e-300)
+        e_hit, e_short, e_rand, e_max = p_hit / tot, p_short / tot, p_rand / tot, p_max / tot
+        n = float(z.shape[0])
+        w = np.array([e_hit.sum(), e_short.sum(), e_max.sum(), e_rand.sum()]) / n
+        w = np.maximum(w, 1e-4)
+        w /= w.sum()
+        gh = hit & has
+        s_hit = e_hit[gh].sum()
+        sigma = math.sqrt((e_hit[gh] * (z[gh] - zs[gh]) ** 2).sum() / s_hit) if s_hit > 0 else m.sigma
+        sigma = max(sigma, SIGMA_FLOOR * res)
+        s_short = e_short.sum()
+        lam = s_short / max((e_short * z).sum(), 1e-9) if s_short > 0 else m.lam
+        m = BeamModel(float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(sigma), float(lam), float(z_max))
+    return m
+
+
+# ---- the map -----------------------------------------------------------------------------------------
+class ForwardMap(NamedTuple):
+    occ: np.ndarray            # (H, W) bool: the MAP map's occupied cells
+    observed: np.ndarray       # (H, W) bool: cells some ray crossed (the inverse map's observed ones)
+    model: BeamModel
+    l0: float
+    objective: list            # the objective after the start and after each sweep
+    flips: list                # cells changed by each sweep
+    loglik: np.ndarray         # per beam, under the final map
+    loglik_start: np.ndarray   # per beam, under the inverse map's occupied cells
+    zstar: np.ndarray          # per beam, under the final map (inf: none along the ray)
+    candidates: int
+    incidences: int
+
+
+def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=None, l0=None,
+                max_sweeps=MAX_SWEEPS) -> ForwardMap:
+    """The MAP map over the cells of ``prob`` (the inverse map: probabilities, NaN unobserved, row 0 = lowest
+    y, cell (0, 0) at ``origin``), started from its cells above ``occupied``. ``model`` and ``l0`` are fitted
+    when not given."""
+    h, w = prob.shape
+    i0 = int(round(origin[0] / res))
+    j0 = int(round(origin[1] / res))
+    observed = np.isfinite(prob)
+    start = observed & (np.nan_to_num(prob, nan=0.0) > occupied)
+    hit = ~rays.noret
+    ex = rays.ox[hit] + rays.z[hit] * rays.dx[hit]
+    ey = rays.oy[hit] + rays.z[hit] * rays.dy[hit]
+    band = np.zeros((h, w), dtype=np.bool_)
+    _band(ex, ey, i0, j0, float(res), h, w, BAND, band)
+    band |= start
+    cand = np.full((h, w), -1, dtype=np.int32)
+    cj, ci = np.nonzero(band)
+    cand[cj, ci] = np.arange(cj.size, dtype=np.int32)
+    occ = start[cj, ci].astype(np.uint8)
+    geo = (float(i0), float(j0), float(res), float((BAND + 1) * res))
+    arrays = (rays.ox, rays.oy, rays.dx, rays.dy, rays.z, rays.noret)
+    nb = rays.ox.shape[0]
+    off = np.zeros(nb + 1, dtype=np.int64)
+    dummy_c, dummy_d = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.float32)
+    _trace(arrays, cand, geo, off, dummy_c, dummy_d, False)
+    off = np.cumsum(off)
+    inc_cand = np.empty(off[-1], dtype=np.int32)
+    inc_d = np.empty(off[-1], dtype=np.float32)
+    _trace(arrays, cand, geo, off, inc_cand, inc_d, True)
+    cand_off, cand_inc, inc_beam = _invert(off, inc_cand, cj.size)
+    first = np.empty(nb, dtype=np.int64)
+    ll = np.empty(nb)
+    if model is None:
+        _first_and_loglik(off, inc_cand, inc_d, occ, rays.z, rays.noret, BeamModel(z_max=max_urange).as_tuple(),
+                          first, ll)
+        model = fit_model(rays.z, rays.noret, _zstar(off, inc_d, first), max_urange, res)
+    if l0 is None:
+        share = start.sum() / max(observed.sum(), 1)
+        share = min(max(share, 1e-3), 0.5)
+        l0 = math.log(share / (1.0 - share))
+    mt = model.as_tuple()
+    _first_and_loglik(off, inc_cand, inc_d, occ, rays.z, rays.noret, mt, first, ll)
+    ll_start = ll.copy()
+    objective = [float(ll.sum() + l0 * occ.sum())]
+    flips = []
+    index = (off, inc_cand, inc_d, cand_off, cand_inc, inc_beam)
+    for _ in range(max_sweeps):
+        n, g = _sweep(index, (rays.z, rays.noret), occ, first, ll, float(l0), mt)
+        flips.append(int(n))
+        objective.append(objective[-1] + float(g))
+        if n == 0:
+            break
+    out = np.zeros((h, w), dtype=np.bool_)
+    out[cj, ci] = occ.astype(np.bool_)
+    return ForwardMap(out, observed, model, float(l0), objective, flips, ll, ll_start, _zstar(off, inc_d, first),
+                      int(cj.size), int(off[-1]))
+
+
+def _zstar(off, inc_d, first):
+    n = np.diff(off)
+    out = np.full(first.shape[0], np.inf)
+    has = first < n
+    out[has] = inc_d[off[:-1][has] + first[has]]
+    return out
+
+
+def objective_of(occ_cells, prob, origin, res, rays: Rays, max_urange, model: BeamModel, l0: float):
+    """The objective (and per-beam log-likelihoods) of a given binary map over the candidate cells of
+    ``forward_map`` with the same inputs: for comparing maps under one model."""
+    fm = forward_map(np.where(occ_cells, 1.0, np.where(np.isfinite(prob), 0.0, np.nan)), origin, res, rays,
+                     max_urange, occupied=0.5, model=model, l0=l0, max_sweeps=0)
+    return fm.objective[0], fm.loglik_start
+
+
+# ---- from the known-pose mapper's grid to the outputs -------------------------------------------------
+class Built(NamedTuple):
+    prob: np.ndarray           # the map to write: 1 occupied, 0 free, NaN never observed
+    origin: tuple
+    fm: ForwardMap
+    rays: Rays
+    info: dict                 # for metrics.json
+
+
+def build(grids, scans, poses, cfg) -> Built:
+    """The forward map over map 0 of ``grids`` (the inverse model's map of the same scans), from ``scans[k]``
+    at ``poses[k]``; with the figures that compare it with the inverse map under the same beam model."""
+    import time
+
+    from rbpf.maps import dense_map
+
+    t0 = time.perf_counter()
+    prob, origin = dense_map(grids, 0)
+    rays = collect_rays(scans, np.asarray(poses, dtype=np.float64), cfg.maxRange, cfg.maxUrange)
+    fm = forward_map(prob, origin, cfg.delta, rays, cfg.maxUrange)
+    observed = fm.observed | fm.occ
+    out = np.where(fm.occ, 1.0, np.where(observed, 0.0, np.nan)).astype(np.float32)
+    inverse_occ = np.isfinite(prob) & (np.nan_to_num(prob, nan=0.0) > 0.65)
+    m = fm.model
+    info = {
+        "beam_model": {"w_hit": m.w_hit, "w_short": m.w_short, "w_max": m.w_max, "w_rand": m.w_rand,
+                       "sigma_m": m.sigma, "lambda_short": m.lam, "z_max_m": m.z_max,
+                       "fitted": "weights, sigma and lambda by expectation maximisation against the inverse map"},
+        "l0": fm.l0, "l0_from": "log-odds of the inverse map's share of occupied cells among its observed ones",
+        "beams": int(rays.z.shape[0]), "candidate_cells": fm.candidates, "incidences": fm.incidences,
+        "sweeps": len(fm.flips), "flips": fm.flips, "converged": bool(fm.flips and fm.flips[-1] == 0),
+        "objective": {"start": fm.objective[0], "end": fm.objective[-1]},
+        "inverse_map": {"loglik": float(fm.loglik_start.sum()),
+                        "endpoints_on_occupied": endpoint_share(rays, inverse_occ, origin, cfg.delta),
+                        "occupied_cells": int(inverse_occ.sum())},
+        "forward_map": {"loglik": float(fm.loglik.sum()),
+                        "endpoints_on_occupied": endpoint_share(rays, fm.occ, origin, cfg.delta),
+                        "occupied_cells": int(fm.occ.sum())},
+        "seconds": time.perf_counter() - t0,
+    }
+    return Built(out, origin, fm, rays, info)
+
+
+def endpoint_share(rays: Rays, occ, origin, res) -> float:
+    """The share of the hits' end points that fall in an occupied cell of ``occ`` (cell (0, 0) at origin)."""
+    hit = ~rays.noret
+    if not hit.any():
+        return 0.0
+    i = np.floor((rays.ox[hit] + rays.z[hit] * rays.dx[hit]) / res).astype(np.int64) - int(round(origin[0] / res))
+    j = np.floor((rays.oy[hit] + rays.z[hit] * rays.dy[hit]) / res).astype(np.int64) - int(round(origin[1] / res))
+    ok = (i >= 0) & (j >= 0) & (i < occ.shape[1]) & (j < occ.shape[0])
+    return float(occ[j[ok], i[ok]].sum() / hit.sum())
+
+
+@njit(cache=True)
+def _restate(grid, i0, j0, occ):
+    pool, _, table, tox, toy, shift, _ = grid
+    m = (1 << shift) - 1
+    for j in range(occ.shape[0]):
+        for i in range(occ.shape[1]):
+            gi, gj = i0 + i, j0 + j
+            tx, ty = (gi >> shift) - tox, (gj >> shift) - toy
+            if tx < 0 or ty < 0 or ty >= table.shape[0] or tx >= table.shape[1] or table[ty, tx] < 0:
+                continue
+            t = table[ty, tx]
+            if occ[j, i]:
+                pool[t, gj & m, gi & m, STATE] = 2
+                if pool[t, gj & m, gi & m, HITS] == 0:      # no hit to take the mean of: the cell's centre
+                    pool[t, gj & m, gi & m, MX] = 128
+                    pool[t, gj & m, gi & m, MY] = 128
+            else:
+                pool[t, gj & m, gi & m, STATE] = 0
+
+
+def restate(grids, built: Built) -> None:
+    """The scan matcher's cell states of map 0 of ``grids`` from the forward map: its occupied cells are the
+    ones a beam may match (the refinement then matches against the forward map)."""
+    res = grids.resolution
+    _restate(grids.view(0), int(round(built.origin[0] / res)), int(round(built.origin[1] / res)), built.fm.occ)
+
+
+def write_residuals(out_dir, built: Built, stamps, resolution, worst_share=0.01) -> dict:
+    """``residuals.txt``: per scan of the map, its stamp, the log-likelihood of its beams under the final map,
+    the number of beams, their mean and the worst; ``residuals.png``: the map with the end points of the beams
+    it explains worst (the ``worst_share`` lowest log-likelihoods; a no-return where the map says a wall was
+    within range drawn where the map puts it)."""
+    import os
+
+    from rbpf.outputs import atomic_open
+    from rbpf.plots import residual_plot
+
+    fm, rays = built.fm, built.rays
+    n = len(stamps)
+    total = np.bincount(rays.scan, weights=fm.loglik, minlength=n)[:n]
+    count = np.bincount(rays.scan, minlength=n)[:n]
+    worst = np.full(n, np.inf)
+    np.minimum.at(worst, rays.scan, fm.loglik)
+    with atomic_open(os.path.join(out_dir, "residuals.txt")) as f:
+        f.write("# stamp loglik beams mean_loglik worst_loglik (nats; the beam model of metrics.json forward_model)\n")
+        for k in range(n):
+            mean = total[k] / count[k] if count[k] else 0.0
+            f.write(f"{stamps[k]} {total[k]:.3f} {count[k]} {mean:.4f} {worst[k] if count[k] else 0.0:.4f}\n")
+    k = max(1, int(worst_share * fm.loglik.shape[0]))
+    bad = np.argsort(fm.loglik)[:k]
+    dist = np.where(rays.noret[bad] & np.isfinite(fm.zstar[bad]), fm.zstar[bad], rays.z[bad])
+    xs = rays.ox[bad] + dist * rays.dx[bad]
+    ys = rays.oy[bad] + dist * rays.dy[bad]
+    title = (f"the {k} beams of {fm.loglik.shape[0]} the map explains worst (red: readings, blue: no-returns "
+             f"where the map has a wall); mean log-likelihood {fm.loglik.mean():.3f} a beam")
+    residual_plot(os.path.join(out_dir, "residuals.png"), built.prob, built.origin, resolution,
+                  xs[~rays.noret[bad]], ys[~rays.noret[bad]], xs[rays.noret[bad]], ys[rays.noret[bad]], title)
+    worst_scans = np.argsort(total / np.maximum(count, 1))[:5]
+    return {"worst_scans": [{"stamp": stamps[int(s)], "mean_loglik": float(total[s] / max(count[s], 1))}
+                            for s in worst_scans]}
