@@ -40,13 +40,15 @@ BAND = 2                # cells round each hit's end cell whose occupancy is opt
 SIGMA_FLOOR = 0.5       # the hit Gaussian's standard deviation at least this many cells (the cell's own size)
 MAX_SWEEPS = 50
 EM_PASSES = 10
+DEPTH = 3              # occupied cells a beam reaches: past the third it counts as absorbed
 TOL = 1e-9              # a flip must raise the objective by more than this
 
 
 class BeamModel(NamedTuple):
     """The beam model's mixture (Probabilistic Robotics 6.3): weights of hit, short, no-return (max) and
     random readings; the hit Gaussian's standard deviation (m); the short readings' rate (1/m); the range of
-    the random readings (m)."""
+    the random readings (m); the chance that an occupied cell the beam crosses returns it (the rest pass on
+    to the next occupied cell: a cell is a 5 cm square, the surface in it may cover a part of the chord)."""
     w_hit: float = 0.7
     w_short: float = 0.1
     w_max: float = 0.05
@@ -54,10 +56,11 @@ class BeamModel(NamedTuple):
     sigma: float = 0.05
     lam: float = 0.5
     z_max: float = 30.0
+    p_ret: float = 0.9
 
     def as_tuple(self):
         return (float(self.w_hit), float(self.w_short), float(self.w_max), float(self.w_rand), float(self.sigma),
-                float(self.lam), float(self.z_max))
+                float(self.lam), float(self.z_max), float(self.p_ret))
 
 
 class Rays(NamedTuple):
@@ -102,19 +105,74 @@ def collect_rays(scans, poses, max_range, max_urange) -> Rays:
 
 # ---- the beam model ------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def beam_loglik(z, noret, zstar, model):
-    """log p(z | z*) of one beam; ``zstar`` = inf where no occupied cell lies along its ray."""
-    w_hit, w_short, w_max, w_rand, sigma, lam, z_max = model
+def beam_loglik(z, noret, first, hits, through, model):
+    """log p(z | m) of one beam from what the map puts along it: ``first`` the distance to the first occupied
+    cell (inf: none), ``hits`` = sum over its occupied cells k (in order) of p_ret (1 - p_ret)^(k-1)
+    N(z; d_k, sigma) (the reading returned by cell k), ``through`` = (1 - p_ret)^(occupied cells)."""
+    w_hit, w_short, w_max, w_rand, sigma, lam, z_max, p_ret = model
     if noret:
-        return math.log(w_max + (w_hit if math.isinf(zstar) else 0.0))
-    p = w_rand / z_max
-    if not math.isinf(zstar):
-        e = (z - zstar) / sigma
-        p += w_hit * math.exp(-0.5 * e * e) / (sigma * 2.5066282746310002)
-    if z < zstar:
-        norm = 1.0 if math.isinf(zstar) else 1.0 - math.exp(-lam * zstar)
+        return math.log(w_max + w_hit * through)
+    p = w_rand / z_max + w_hit * hits
+    if z < first:
+        norm = 1.0 if math.isinf(first) else 1.0 - math.exp(-lam * first)
         p += w_short * lam * math.exp(-lam * z) / norm
     return math.log(p)
+
+
+@njit(cache=True, inline="always")
+def _loglik_at(off, inc_d, b, pos, cnt, z, noret, model):
+    """log-likelihood of beam b whose first ``cnt`` (at most DEPTH) occupied cells are at list positions
+    ``pos[:cnt]``."""
+    sigma, p_ret = model[4], model[7]
+    first = inc_d[off[b] + pos[0]] if cnt > 0 else math.inf
+    hits = 0.0
+    through = 1.0
+    for q in range(cnt):
+        if not noret:
+            e = (z - inc_d[off[b] + pos[q]]) / sigma
+            hits += through * p_ret * math.exp(-0.5 * e * e) / (sigma * 2.5066282746310002)
+        through *= 1.0 - p_ret
+    return beam_loglik(z, noret, first, hits, through, model)
+
+
+@njit(cache=True, inline="always")
+def _flipped(off, inc_cand, occ, b, rel, new, pos, cnt, out):
+    """The first occupied positions of beam b (``pos[:cnt]``) after the cell at list position ``rel`` turns
+    ``new``, written into ``out``; returns their count, or -1 where the flip changes none of them."""
+    if new:
+        if cnt == DEPTH and rel > pos[DEPTH - 1]:
+            return -1
+        n = 0
+        placed = False
+        for q in range(cnt):
+            if not placed and rel < pos[q]:
+                out[n] = rel
+                n += 1
+                placed = True
+            if n < DEPTH:
+                out[n] = pos[q]
+                n += 1
+        if not placed and n < DEPTH:
+            out[n] = rel
+            n += 1
+        return n
+    n = 0
+    found = False
+    for q in range(cnt):
+        if pos[q] == rel:
+            found = True
+        else:
+            out[n] = pos[q]
+            n += 1
+    if not found:
+        return -1
+    if cnt == DEPTH:                 # the next occupied cell along the beam moves up
+        for k in range(off[b] + pos[DEPTH - 1] + 1, off[b + 1]):
+            if occ[inc_cand[k]]:
+                out[n] = k - off[b]
+                n += 1
+                break
+    return n
 
 
 # ---- the beams' candidate cells ----------------------------------------------------------------------
@@ -166,97 +224,91 @@ def _trace(rays, cand, geo, off, inc_cand, inc_d, fill):
 
 
 @njit(cache=True)
-def _invert(off, inc_cand, n_cand):
-    """The incidences by candidate cell: cand_off (n_cand + 1), cand_inc (incidence indices), and the beam of
-    every incidence."""
-    nb = off.shape[0] - 1
-    inc_beam = np.empty(inc_cand.shape[0], dtype=np.int32)
-    for b in range(nb):
-        for k in range(off[b], off[b + 1]):
-            inc_beam[k] = b
+def _invert(inc_cand, n_cand):
+    """The incidences by candidate cell: cand_off (n_cand + 1) and cand_inc (incidence indices)."""
     cnt = np.zeros(n_cand + 1, dtype=np.int64)
     for k in range(inc_cand.shape[0]):
         cnt[inc_cand[k] + 1] += 1
     cand_off = np.cumsum(cnt)
-    pos = cand_off[:-1].copy()
+    at = cand_off[:-1].copy()
     cand_inc = np.empty(inc_cand.shape[0], dtype=np.int32)
     for k in range(inc_cand.shape[0]):
         c = inc_cand[k]
-        cand_inc[pos[c]] = k
-        pos[c] += 1
-    return cand_off, cand_inc, inc_beam
+        cand_inc[at[c]] = k
+        at[c] += 1
+    return cand_off, cand_inc
 
 
 @njit(cache=True, parallel=True)
-def _first_and_loglik(off, inc_cand, inc_d, occ, z, noret, model, first, ll):
-    """Every beam's first occupied candidate (its index in the beam's list; the list's length where none) and
-    its log-likelihood."""
+def _along(off, inc_cand, occ, pos, cnt):
+    """Every beam's first DEPTH occupied cells (list positions) and their count."""
     for b in prange(off.shape[0] - 1):
-        f = off[b + 1] - off[b]
+        n = 0
         for k in range(off[b], off[b + 1]):
             if occ[inc_cand[k]]:
-                f = k - off[b]
-                break
-        first[b] = f
-        zs = inc_d[off[b] + f] if f < off[b + 1] - off[b] else math.inf
-        ll[b] = beam_loglik(z[b], noret[b], zs, model)
+                pos[b, n] = k - off[b]
+                n += 1
+                if n == DEPTH:
+                    break
+        cnt[b] = n
+
+
+@njit(cache=True, parallel=True)
+def _all_loglik(off, inc_d, pos, cnt, z, noret, model, ll):
+    for b in prange(off.shape[0] - 1):
+        ll[b] = _loglik_at(off, inc_d, b, pos[b], cnt[b], z[b], noret[b], model)
 
 
 @njit(cache=True)
-def _next_occupied(off, inc_cand, occ, b, start):
-    """The index (in beam b's list) of its first occupied candidate from ``start`` on, or the list's length."""
-    for k in range(off[b] + start, off[b + 1]):
-        if occ[inc_cand[k]]:
-            return k - off[b]
-    return off[b + 1] - off[b]
-
-
-@njit(cache=True, inline="always")
-def _after_flip(index, beams, occ, first, k, cur, model):
-    """Incidence k's beam after its cell (now ``cur``) flips: (affected, its new first occupied candidate,
-    its new log-likelihood). A cell turning occupied before the beam's first moves it there; the first
-    turning free moves it to the next occupied one along the beam."""
-    off, inc_cand, inc_d, _, _, inc_beam = index
-    z, noret = beams
-    b = inc_beam[k]
-    rel = k - off[b]
-    if cur == 0:
-        if rel >= first[b]:
-            return False, 0, 0.0
-        return True, rel, beam_loglik(z[b], noret[b], inc_d[k], model)
-    if rel != first[b]:
-        return False, 0, 0.0
-    nf = _next_occupied(off, inc_cand, occ, b, rel + 1)
-    zs = inc_d[off[b] + nf] if nf < off[b + 1] - off[b] else math.inf
-    return True, nf, beam_loglik(z[b], noret[b], zs, model)
-
-
-@njit(cache=True)
-def _sweep(index, beams, occ, first, ll, l0, model):
+def _sweep(index, state, beams, l0, model, buf):
     """One coordinate-ascent sweep over the candidate cells in order: each takes the value with the higher
-    objective. ``index`` = (off, inc_cand, inc_d, cand_off, cand_inc, inc_beam), ``beams`` = (z, noret).
-    Returns (flips, gain): the cells changed and the objective's rise."""
-    cand_off, cand_inc, inc_beam = index[3], index[4], index[5]
+    objective, the beams through it evaluated with the cell flipped. ``index`` = (off, inc_cand, inc_d,
+    cand_off, cand_inc), ``state`` = (occ, pos, cnt, ll, dirty), ``beams`` = (z, noret), ``buf`` = (positions,
+    log-likelihoods, counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are
+    evaluated: a cell none of whose beams changed since it was last evaluated would not flip now either. A
+    flip marks every candidate cell on the beams it changed. Returns (flips, gain)."""
+    off, inc_cand, inc_d, cand_off, cand_inc = index
+    occ, pos, cnt, ll, dirty = state
+    z, noret = beams
+    bpos, bll, bcnt = buf
     flips = 0
     gain = 0.0
     for c in range(occ.shape[0]):
-        cur = occ[c]
-        delta = -l0 if cur else l0
-        for p in range(cand_off[c], cand_off[c + 1]):
-            hit, _, new = _after_flip(index, beams, occ, first, cand_inc[p], cur, model)
-            if hit:
-                delta += new - ll[inc_beam[cand_inc[p]]]
-        if delta <= TOL:
+        if not dirty[c]:
             continue
-        occ[c] = 1 - cur
-        flips += 1
-        gain += delta
+        dirty[c] = False
+        new = 1 - occ[c]
+        delta = l0 if new else -l0
+        lo = 0
         for p in range(cand_off[c], cand_off[c + 1]):
             k = cand_inc[p]
-            hit, nf, new = _after_flip(index, beams, occ, first, k, cur, model)
-            if hit:
-                first[inc_beam[k]] = nf
-                ll[inc_beam[k]] = new
+            # the beams through a cell come in increasing order: each search starts at the last one found
+            b = lo + np.searchsorted(off[lo:], k, side="right") - 1
+            lo = b
+            q = p - cand_off[c]
+            n = _flipped(off, inc_cand, occ, b, k - off[b], new, pos[b], cnt[b], bpos[q])
+            bcnt[q] = n
+            if n >= 0:
+                bll[q] = _loglik_at(off, inc_d, b, bpos[q], n, z[b], noret[b], model)
+                delta += bll[q] - ll[b]
+        if delta <= TOL:
+            continue
+        occ[c] = new
+        flips += 1
+        gain += delta
+        lo = 0
+        for p in range(cand_off[c], cand_off[c + 1]):
+            b = lo + np.searchsorted(off[lo:], cand_inc[p], side="right") - 1
+            lo = b
+            q = p - cand_off[c]
+            if bcnt[q] >= 0:
+                cnt[b] = bcnt[q]
+                for r in range(bcnt[q]):
+                    pos[b, r] = bpos[q, r]
+                ll[b] = bll[q]
+                for k in range(off[b], off[b + 1]):
+                    dirty[inc_cand[k]] = True
+        dirty[c] = False
     return flips, gain
 
 
@@ -272,37 +324,47 @@ def _band(ex, ey, i0, j0, res, h, w, band, out):
 
 
 # ---- the model's parameters -------------------------------------------------------------------------
-def fit_model(z, noret, zstar, z_max, res, passes=EM_PASSES, start=BeamModel()) -> BeamModel:
+def fit_model(z, noret, dist, count, z_max, res, passes=EM_PASSES, start=BeamModel()) -> BeamModel:
     """The mixture fitted by expectation maximisation (Probabilistic Robotics Table 6.2) to the readings ``z``
-    given the expected ranges ``zstar`` (inf where none), the hit Gaussian's sigma at least SIGMA_FLOOR cells."""
+    given the distances ``dist`` (B, K) of the first K occupied cells along each beam (inf beyond) and the
+    number ``count`` of occupied cells it crosses. The causes: the return of the k-th occupied cell, a short
+    reading, a random one, a no-return from a dropout or from a beam that passed every occupied cell. The hit
+    Gaussian's sigma at least SIGMA_FLOOR cells, the return probability within [0.5, 0.999]."""
     m = start._replace(z_max=float(z_max))
     hit = ~noret
-    has = np.isfinite(zstar)
-    zs = np.where(has, zstar, 0.0)
+    n = float(z.shape[0])
+    depth = dist.shape[1]
+    order = np.arange(1, depth + 1)
+    has = np.isfinite(dist)
+    dd = np.where(has, dist, 0.0)
+    first = dist[:, 0]
     for _ in range(passes):
-        e = (z - zs) / m.sigma
-        p_hit = np.where(hit & has, m.w_hit * np.exp(-0.5 * e * e) / (m.sigma * math.sqrt(2 * math.pi)), 0.0)
+        e = (z[:, None] - dd) / m.sigma
+        ret = m.p_ret * (1.0 - m.p_ret) ** (order - 1)
+        p_hit = np.where(hit[:, None] & has,
+                         m.w_hit * ret * np.exp(-0.5 * e * e) / (m.sigma * math.sqrt(2 * math.pi)), 0.0)
         with np.errstate(over="ignore", invalid="ignore"):
-            norm = np.where(has, 1.0 - np.exp(-m.lam * zs), 1.0)
-            p_short = np.where(hit & (z < np.where(has, zs, np.inf)),
-                               m.w_short * m.lam * np.exp(-m.lam * z) / np.maximum(norm, 1e-12), 0.0)
+            norm = np.where(np.isfinite(first), 1.0 - np.exp(-m.lam * np.where(np.isfinite(first), first, 0.0)), 1.0)
+            p_short = np.where(hit & (z < first), m.w_short * m.lam * np.exp(-m.lam * z) / np.maximum(norm, 1e-12),
+                               0.0)
         p_rand = np.where(hit, m.w_rand / m.z_max, 0.0)
         p_max = np.where(noret, m.w_max, 0.0)
-        p_hit = np.where(noret & ~has, m.w_hit, p_hit)      # the hit mass beyond range reads as a no-return
-        tot = p_hit + p_short + p_rand + p_max
-        tot = np.maximum(tot, 1e-300)
-        e_hit, e_short, e_rand, e_max = p_hit / tot, p_short / tot, p_rand / tot, p_max / tot
-        n = float(z.shape[0])
-        w = np.array([e_hit.sum(), e_short.sum(), e_max.sum(), e_rand.sum()]) / n
+        p_pass = np.where(noret, m.w_hit * (1.0 - m.p_ret) ** count, 0.0)
+        tot = np.maximum(p_hit.sum(axis=1) + p_short + p_rand + p_max + p_pass, 1e-300)
+        e_hit, e_short, e_rand = p_hit / tot[:, None], p_short / tot, p_rand / tot
+        e_max, e_pass = p_max / tot, p_pass / tot
+        w = np.array([e_hit.sum() + e_pass.sum(), e_short.sum(), e_max.sum(), e_rand.sum()]) / n
         w = np.maximum(w, 1e-4)
         w /= w.sum()
-        gh = hit & has
-        s_hit = e_hit[gh].sum()
-        sigma = math.sqrt((e_hit[gh] * (z[gh] - zs[gh]) ** 2).sum() / s_hit) if s_hit > 0 else m.sigma
+        s_hit = e_hit.sum()
+        sigma = math.sqrt((e_hit * (z[:, None] - dd) ** 2).sum() / s_hit) if s_hit > 0 else m.sigma
         sigma = max(sigma, SIGMA_FLOOR * res)
         s_short = e_short.sum()
         lam = s_short / max((e_short * z).sum(), 1e-9) if s_short > 0 else m.lam
-        m = BeamModel(float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(sigma), float(lam), float(z_max))
+        trials = (e_hit * order).sum() + (e_pass * count).sum()
+        p_ret = min(max(s_hit / trials, 0.5), 0.999) if trials > 0 else m.p_ret
+        m = BeamModel(float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(sigma), float(lam), float(z_max),
+                      float(p_ret))
     return m
 
 
@@ -324,8 +386,10 @@ class ForwardMap(NamedTuple):
 def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=None, l0=None,
                 max_sweeps=MAX_SWEEPS) -> ForwardMap:
     """The MAP map over the cells of ``prob`` (the inverse map: probabilities, NaN unobserved, row 0 = lowest
-    y, cell (0, 0) at ``origin``), started from its cells above ``occupied``. ``model`` and ``l0`` are fitted
-    when not given."""
+    y, cell (0, 0) at ``origin``), started from its cells above ``occupied``. Where ``model`` is not given it is
+    fitted to the start, the map optimised, the model fitted again to that map and the map optimised once more
+    (the start's thick walls would otherwise set the return probability); ``l0`` from the start's share of
+    occupied cells where not given."""
     h, w = prob.shape
     i0 = int(round(origin[0] / res))
     j0 = int(round(origin[1] / res))
@@ -345,47 +409,60 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     arrays = (rays.ox, rays.oy, rays.dx, rays.dy, rays.z, rays.noret)
     nb = rays.ox.shape[0]
     off = np.zeros(nb + 1, dtype=np.int64)
-    dummy_c, dummy_d = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.float32)
-    _trace(arrays, cand, geo, off, dummy_c, dummy_d, False)
+    _trace(arrays, cand, geo, off, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.float32), False)
     off = np.cumsum(off)
     inc_cand = np.empty(off[-1], dtype=np.int32)
     inc_d = np.empty(off[-1], dtype=np.float32)
     _trace(arrays, cand, geo, off, inc_cand, inc_d, True)
-    cand_off, cand_inc, inc_beam = _invert(off, inc_cand, cj.size)
-    first = np.empty(nb, dtype=np.int64)
-    ll = np.empty(nb)
-    if model is None:
-        _first_and_loglik(off, inc_cand, inc_d, occ, rays.z, rays.noret, BeamModel(z_max=max_urange).as_tuple(),
-                          first, ll)
-        model = fit_model(rays.z, rays.noret, _zstar(off, inc_d, first), max_urange, res)
+    if off[-1] >= 2**31:
+        raise ValueError(f"{off[-1]} beam-cell pairs: more than the forward map's index holds")
+    cand_off, cand_inc = _invert(inc_cand, cj.size)
+    index = (off, inc_cand, inc_d, cand_off, cand_inc)
+    most = max(int(np.diff(cand_off).max()) if cj.size else 0, 1)
+    buf = (np.empty((most, DEPTH), dtype=np.int64), np.empty(most), np.empty(most, dtype=np.int64))
     if l0 is None:
-        share = start.sum() / max(observed.sum(), 1)
-        share = min(max(share, 1e-3), 0.5)
+        share = min(max(start.sum() / max(observed.sum(), 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
+    pos = np.zeros((nb, DEPTH), dtype=np.int64)
+    cnt = np.zeros(nb, dtype=np.int64)
+    ll = np.empty(nb)
+
+    def fit(occ):
+        _along(off, inc_cand, occ, pos, cnt)
+        valid = np.arange(DEPTH)[None, :] < cnt[:, None]
+        at = np.minimum(off[:-1, None] + np.where(valid, pos, 0), max(inc_d.shape[0] - 1, 0))
+        dist = np.where(valid, inc_d[at] if inc_d.shape[0] else 0.0, np.inf)
+        return fit_model(rays.z, rays.noret, dist, cnt, max_urange, res, start=BeamModel(z_max=max_urange))
+
+    def ascend(occ, mt):
+        _along(off, inc_cand, occ, pos, cnt)
+        _all_loglik(off, inc_d, pos, cnt, rays.z, rays.noret, mt, ll)
+        objective, flips = [float(ll.sum() + l0 * occ.sum())], []
+        dirty = np.ones(occ.shape[0], dtype=np.bool_)
+        for _ in range(max_sweeps):
+            n, g = _sweep(index, (occ, pos, cnt, ll, dirty), (rays.z, rays.noret), float(l0), mt, buf)
+            flips.append(int(n))
+            objective.append(objective[-1] + float(g))
+            if n == 0:
+                break
+        return objective, flips
+
+    if model is None:
+        model = fit(occ)
+        ascend(occ, model.as_tuple())
+        model = fit(occ)
     mt = model.as_tuple()
-    _first_and_loglik(off, inc_cand, inc_d, occ, rays.z, rays.noret, mt, first, ll)
-    ll_start = ll.copy()
-    objective = [float(ll.sum() + l0 * occ.sum())]
-    flips = []
-    index = (off, inc_cand, inc_d, cand_off, cand_inc, inc_beam)
-    for _ in range(max_sweeps):
-        n, g = _sweep(index, (rays.z, rays.noret), occ, first, ll, float(l0), mt)
-        flips.append(int(n))
-        objective.append(objective[-1] + float(g))
-        if n == 0:
-            break
+    ll_start = np.empty(nb)
+    first_occ = start[cj, ci].astype(np.uint8)
+    _along(off, inc_cand, first_occ, pos, cnt)
+    _all_loglik(off, inc_d, pos, cnt, rays.z, rays.noret, mt, ll_start)
+    objective, flips = ascend(occ, mt)
+    first = np.full(nb, np.inf)
+    first[cnt > 0] = inc_d[off[:-1][cnt > 0] + pos[cnt > 0, 0]]
     out = np.zeros((h, w), dtype=np.bool_)
     out[cj, ci] = occ.astype(np.bool_)
-    return ForwardMap(out, observed, model, float(l0), objective, flips, ll, ll_start, _zstar(off, inc_d, first),
-                      int(cj.size), int(off[-1]))
-
-
-def _zstar(off, inc_d, first):
-    n = np.diff(off)
-    out = np.full(first.shape[0], np.inf)
-    has = first < n
-    out[has] = inc_d[off[:-1][has] + first[has]]
-    return out
+    return ForwardMap(out, observed, model, float(l0), objective, flips, ll, ll_start, first, int(cj.size),
+                      int(off[-1]))
 
 
 def objective_of(occ_cells, prob, origin, res, rays: Rays, max_urange, model: BeamModel, l0: float):
@@ -422,8 +499,9 @@ def build(grids, scans, poses, cfg) -> Built:
     m = fm.model
     info = {
         "beam_model": {"w_hit": m.w_hit, "w_short": m.w_short, "w_max": m.w_max, "w_rand": m.w_rand,
-                       "sigma_m": m.sigma, "lambda_short": m.lam, "z_max_m": m.z_max,
-                       "fitted": "weights, sigma and lambda by expectation maximisation against the inverse map"},
+                       "sigma_m": m.sigma, "lambda_short": m.lam, "z_max_m": m.z_max, "p_return": m.p_ret,
+                       "fitted": "by expectation maximisation against the inverse map, then against the map "
+                                 "optimised with that fit"},
         "l0": fm.l0, "l0_from": "log-odds of the inverse map's share of occupied cells among its observed ones",
         "beams": int(rays.z.shape[0]), "candidate_cells": fm.candidates, "incidences": fm.incidences,
         "sweeps": len(fm.flips), "flips": fm.flips, "converged": bool(fm.flips and fm.flips[-1] == 0),

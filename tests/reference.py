@@ -227,26 +227,29 @@ def _chords(u0, v0, u1, v1, keep_start=False):
     return out
 
 
-def beam_loglik_ref(z, noret, zstar, model):
-    """log p(z | z*) of the beam model written out: hit Gaussian, short exponential (normalised on [0, z*]),
-    random, and for a no-return the max mass plus the hit mass where nothing lies within range."""
-    w_hit, w_short, w_max, w_rand, sigma, lam, z_max = model
+def beam_loglik_ref(z, noret, along, model):
+    """log p(z | m) of the beam model written out, ``along`` the distances of the occupied cells along the
+    beam in order: each returns the beam with probability p_ret (else it passes on), a return from the k-th
+    is a Gaussian round its distance; short (exponential, normalised on [0, first]) and random readings; a
+    no-return is a dropout or a beam that passed them all."""
+    w_hit, w_short, w_max, w_rand, sigma, lam, z_max, p_ret = model
     if noret:
-        return math.log(w_max + (w_hit if zstar is None else 0.0))
+        return math.log(w_max + w_hit * (1.0 - p_ret) ** len(along))
     p = w_rand / z_max
-    if zstar is not None:
-        p += w_hit / (sigma * math.sqrt(2 * math.pi)) * math.exp(-0.5 * ((z - zstar) / sigma) ** 2)
-    if zstar is None or z < zstar:
-        norm = 1.0 if zstar is None else 1.0 - math.exp(-lam * zstar)
+    for k, d in enumerate(along):
+        p += w_hit * p_ret * (1.0 - p_ret) ** k / (sigma * math.sqrt(2 * math.pi)) * math.exp(-0.5 * ((z - d) / sigma) ** 2)
+    if not along or z < along[0]:
+        norm = 1.0 if not along else 1.0 - math.exp(-lam * along[0])
         p += w_short * lam * math.exp(-lam * z) / norm
     return math.log(p)
 
 
-def forward_map_ref(prob, origin, res, beams, band, reach, model, l0, occupied=0.65, max_sweeps=50):
+def forward_map_ref(prob, origin, res, beams, band, reach, depth, model, l0, occupied=0.65, max_sweeps=50):
     """Table 9.3 by brute force: the candidate cells (within ``band`` cells of a hit's end cell, or occupied in
     ``prob``) in row-major order, each set to the value with the higher objective, every beam through it
-    evaluated from scratch (its first occupied cell found by walking its whole ray); sweeps until none changes.
-    ``beams``: (ox, oy, dx, dy, z, noret). Returns (occupied cells as a set of (j, i), objective, sweeps)."""
+    evaluated from scratch (its first ``depth`` occupied cells found by walking its whole ray: a beam is absorbed
+    past them); sweeps until none changes.
+    ``beams``: (ox, oy, dx, dy, z, noret). Returns (occupied cells as a set of (j, i), objective, sweeps).""" 
     h, w = len(prob), len(prob[0])
     i0, j0 = round(origin[0] / res), round(origin[1] / res)
     start = {(j, i) for j in range(h) for i in range(w) if prob[j][i] == prob[j][i] and prob[j][i] > occupied}
@@ -275,8 +278,7 @@ def forward_map_ref(prob, origin, res, beams, band, reach, model, l0, occupied=0
             through[c].append(b)
 
     def ll(b):
-        zstar = next((d for c, d in rays[b] if occ[c]), None)
-        return beam_loglik_ref(beams[b][4], beams[b][5], zstar, model)
+        return beam_loglik_ref(beams[b][4], beams[b][5], [d for c, d in rays[b] if occ[c]][:depth], model)
 
     sweeps = 0
     for _ in range(max_sweeps):

@@ -40,31 +40,52 @@ def _small_case(sim_exact, every_scan=40, every_beam=6):
 
 
 def test_beam_loglik_matches_its_written_out_twin():
-    m = F.BeamModel(0.6, 0.2, 0.05, 0.15, 0.04, 0.7, 20.0)
-    for z, noret, zs in ((3.0, False, 3.02), (3.0, False, 5.0), (3.0, False, 1.0), (3.0, False, math.inf),
-                         (20.0, True, 4.0), (20.0, True, math.inf)):
-        want = beam_loglik_ref(z, noret, None if math.isinf(zs) else zs, m)
-        assert F.beam_loglik(z, noret, zs, m.as_tuple()) == pytest.approx(want, rel=1e-12)
+    """A beam's log-likelihood from its first occupied cells, and after a flip of any one of its cells, against
+    the written-out model over every occupancy of its five cells."""
+    m = F.BeamModel(0.6, 0.2, 0.05, 0.15, 0.04, 0.7, 20.0, 0.8)
+    off = np.array([0, 5])
+    d = np.array([1.0, 2.98, 3.03, 3.06, 5.0], dtype=np.float32)
+    cells = np.arange(5, dtype=np.int32)
+    pos = np.zeros(F.DEPTH, dtype=np.int64)
+    out = np.zeros(F.DEPTH, dtype=np.int64)
+    for z, noret in ((3.0, False), (0.5, False), (20.0, True)):
+        for pattern in range(32):
+            occ = np.array([(pattern >> k) & 1 for k in range(5)], dtype=np.uint8)
+            along = [float(d[k]) for k in range(5) if occ[k]][:F.DEPTH]
+            cnt = len(along)
+            pos[:cnt] = [k for k in range(5) if occ[k]][:F.DEPTH]
+            got = F._loglik_at(off, d, 0, pos, cnt, z, noret, m.as_tuple())
+            assert got == pytest.approx(beam_loglik_ref(z, noret, along, m.as_tuple()), rel=1e-9, abs=1e-12)
+            for k in range(5):
+                flipped = occ.copy()
+                flipped[k] ^= 1
+                n = F._flipped(off, cells, occ, 0, k, int(flipped[k]), pos, cnt, out)
+                want = [kk for kk in range(5) if flipped[kk]][:F.DEPTH]
+                if n < 0:
+                    assert want == list(pos[:cnt])          # the flip changed none of the first cells
+                else:
+                    assert list(out[:n]) == want
 
 
 def test_coordinate_ascent_matches_the_brute_force_twin(sim_exact):
     prob, origin, rays = _small_case(sim_exact)
-    model = F.BeamModel(0.8, 0.05, 0.05, 0.1, 0.03, 0.5, 12.0)
+    model = F.BeamModel(0.8, 0.05, 0.05, 0.1, 0.03, 0.5, 12.0, 0.8)
     l0 = -2.0
     fm = F.forward_map(prob, origin, 0.05, rays, 12.0, model=model, l0=l0)
     beams = list(zip(*(a.tolist() for a in rays[:6])))
     occ_ref, total_ref, sweeps_ref = forward_map_ref(prob.tolist(), origin, 0.05, beams, F.BAND,
-                                                     (F.BAND + 1) * 0.05, model.as_tuple(), l0)
+                                                     (F.BAND + 1) * 0.05, F.DEPTH, model.as_tuple(), l0)
     got = {tuple(c) for c in np.argwhere(fm.occ).tolist()}
     assert len(beams) > 200 and len(occ_ref) > 50 and fm.flips[0] > 10   # the sweeps had work to do
     assert got == occ_ref
-    assert fm.objective[-1] == pytest.approx(total_ref, rel=1e-6)
+    assert fm.objective[-1] == pytest.approx(total_ref, abs=1e-3)    # distances kept as float32
     assert len(fm.flips) == sweeps_ref
 
 
 def test_the_objective_never_falls_and_is_what_the_map_gives(sim_exact):
     prob, origin, rays = _small_case(sim_exact, every_scan=10, every_beam=2)
-    fm = F.forward_map(prob, origin, 0.05, rays, 12.0)
+    fitted = F.forward_map(prob, origin, 0.05, rays, 12.0)          # the model fitted, as the command does
+    fm = F.forward_map(prob, origin, 0.05, rays, 12.0, model=fitted.model, l0=fitted.l0)
     assert len(fm.objective) >= 4 and fm.flips[-1] == 0
     assert np.all(np.diff(fm.objective)[:-1] > 0) and fm.objective[-1] == fm.objective[-2]
     # sweep by sweep, the objective recomputed from scratch on the map each sweep leaves
@@ -82,18 +103,29 @@ def test_the_objective_never_falls_and_is_what_the_map_gives(sim_exact):
 
 
 def test_em_recovers_a_known_mixture():
+    """Beams crossing one, two or three occupied cells 5 cm apart: each returns with probability 0.8 (else
+    passes on); hit noise 3 cm, 10 % short readings, 15 % random, 5 % dropouts."""
     rng = np.random.default_rng(3)
-    n = 200_000
-    zstar = rng.uniform(1.0, 10.0, n)
+    n = 300_000
+    depth = rng.integers(1, 4, n)
+    d1 = rng.uniform(1.0, 10.0, n)
+    dist = np.stack([d1, d1 + 0.05, d1 + 0.10], axis=1)
+    dist[np.arange(3)[None, :] >= depth[:, None]] = np.inf
     kind = rng.choice(4, n, p=[0.7, 0.1, 0.05, 0.15])
-    z = zstar + rng.normal(0.0, 0.03, n)
+    k = np.zeros(n, dtype=np.int64)                 # the cell that returns the hit (depth: none, passed all)
+    for j in range(3):
+        k += (k == j) & (j < depth) & (rng.random(n) > 0.8)
+    passed = (kind == 0) & (k >= depth)
+    z = np.take_along_axis(np.where(np.isfinite(dist), dist, 0.0), np.minimum(k, 2)[:, None], 1)[:, 0] + \
+        rng.normal(0.0, 0.03, n)
     short = kind == 1
-    z[short] = np.minimum(rng.exponential(1.0 / 0.8, short.sum()), zstar[short] * 0.999)
+    z[short] = np.minimum(rng.exponential(1.0 / 0.8, short.sum()), d1[short] * 0.999)
     z[kind == 3] = rng.uniform(0.0, 12.0, (kind == 3).sum())
-    noret = kind == 2
+    noret = (kind == 2) | passed
     z[noret] = 12.0
-    m = F.fit_model(z, noret, zstar, 12.0, 0.05, passes=30)
+    m = F.fit_model(z, noret, dist, depth, 12.0, 0.05, passes=40)
     assert m.sigma == pytest.approx(0.03, rel=0.1)
+    assert m.p_ret == pytest.approx(0.8, abs=0.03)
     assert m.w_hit == pytest.approx(0.7, abs=0.03) and m.w_max == pytest.approx(0.05, abs=0.01)
     assert m.w_rand == pytest.approx(0.15, abs=0.03)
 
