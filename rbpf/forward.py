@@ -7,23 +7,25 @@ hypothesis m, and the map kept is the one that maximises
 
     sum over beams of log p(z | x, m)  +  l0 * (number of occupied cells)
 
-where ``p(z | x, m)`` depends on the first occupied cell along the beam (its distance z*, Probabilistic
-Robotics 6.3): a mixture of a hit Gaussian round z*, unexpected short readings (exponential, before z*),
-no-returns, and random readings. A no-return (a reading at or beyond maxRange, or beyond maxUrange) is
-likely when no occupied cell lies within maxUrange along its ray, and a dropout otherwise.
+where ``p(z | x, m)`` depends on the occupied cells along the beam (Probabilistic Robotics 6.3): each returns
+the beam with probability ``p_ret`` (a cell is larger than the surface in it; the rest pass on to the next),
+a return is a Gaussian round the cell's distance along the beam; besides, unexpected short readings
+(exponential, before the first occupied cell), random readings, and no-returns: a dropout, or a beam that
+passed every occupied cell. A beam counts its first ``DEPTH`` occupied cells (past them it is absorbed).
 
 Optimisation is the seeds' coordinate ascent: each cell in turn takes the value (free or occupied) with the
 higher objective, sweeps repeat until no cell changes. The objective never decreases. Only cells within
 ``BAND`` cells of some hit's end cell can raise it by being occupied (a cell farther from every end point
-only moves its beams' z* away from their readings), so those cells and the cells the inverse map holds as
-occupied are the ones optimised; every other cell is free. A flip changes only the beams through the cell:
-each beam keeps its candidate cells in order (distance along the beam) and the index of its first occupied
-one, so a flip costs the beams through that cell.
+only moves its beams' returns away from their readings), so those cells and the cells the inverse map holds
+as occupied are the ones optimised; every other cell is free. Each beam keeps its candidate cells in order
+and its first occupied ones, so a flip costs the beams through that cell whose first occupied cells it
+changes.
 
-The map starts from the inverse-model map (its occupied cells). The mixture's weights, the hit Gaussian's
-standard deviation and the short readings' rate are fitted to the log by expectation maximisation against
-that map (Probabilistic Robotics Table 6.2), a few passes over the beams; the prior ``l0`` is the log-odds
-of the inverse map's share of occupied cells among its observed ones.
+The map starts from the inverse-model map (its occupied cells). The mixture (weights, the hit Gaussian's
+standard deviation, the short readings' rate, ``p_ret``) is fitted to the log by expectation maximisation
+(Probabilistic Robotics Table 6.2, the returning cell one more hidden cause) against that map, then again
+against the map optimised with it; the prior ``l0`` is the log-odds of the inverse map's share of occupied
+cells among its observed ones.
 """
 
 from __future__ import annotations

@@ -34,7 +34,18 @@ class MapJob:
             self.range_notes = []
             self.cfg = effective_config(self.cfg, self.log, self.skip_bad_lines, self.range_notes)
             grids, stats, n = self._integrate()
-            return self._write(grids, stats, n, time.perf_counter() - t0)
+            built = self._forward(grids)
+            return self._write(grids, built, stats, n, time.perf_counter() - t0)
+
+    def _forward(self, grids):
+        """The forward model's MAP map of the integrated scans, started from the inverse map; None for the
+        inverse model."""
+        if self.kept is None:
+            return None
+        from rbpf.forward import build
+
+        _, scans, poses = zip(*self.kept) if self.kept else ((), (), ())
+        return build(grids, scans, poses, self.cfg)
 
     def _trajectory(self):
         if self.poses == "odometry":
@@ -78,18 +89,16 @@ class MapJob:
             raise InputError(f"{self.poses}: no timestamp matches a scan of {self.log}")
         return grids, reader.stats, n
 
-    def _write(self, grids, stats, n, wall):
+    def _write(self, grids, built, stats, n, wall):
         from rbpf.maps import dense_map, map_quality
         from rbpf.outputs import write_json, write_map, write_text, write_trajectory
 
         forward = None
-        if self.kept is not None:           # the MAP map of the beam model, started from the inverse map
-            from rbpf.forward import build, write_residuals
+        if built is not None:
+            from rbpf.forward import write_residuals
 
-            stamps, scans, poses = zip(*self.kept) if self.kept else ((), (), ())
-            built = build(grids, scans, poses, self.cfg)
             prob, origin = built.prob, built.origin
-            forward = {**built.info, **write_residuals(self.out_dir, built, list(stamps), self.cfg.delta)}
+            forward = {**built.info, **write_residuals(self.out_dir, built, [k[0] for k in self.kept], self.cfg.delta)}
         else:
             prob, origin = dense_map(grids, 0)
         info = write_map(self.out_dir, prob, origin, self.cfg.delta)

@@ -165,3 +165,24 @@ def test_bad_map_model_is_one_line(tmp_path, capsys):
     assert main(["map", "--out", str(tmp_path / "m"), "--mapModel", "backward"]) != 0
     err = capsys.readouterr().err
     assert "mapModel" in err and "'forward'" in err and "Traceback" not in err
+
+
+def test_run_with_the_forward_map_refines_against_it(sim_drift, tmp_path):
+    """``rbpf run --mapModel forward``: the final map is the forward model's (binary), every update's scan
+    has its residual, and the trajectory refined against that map is as good as against the inverse map."""
+    import rbpf
+
+    errs = {}
+    for model in ("inverse", "forward"):
+        out = tmp_path / model
+        res = rbpf.run(str(sim_drift / "sim.clf"), out=str(out), particles=8, mapModel=model, progress=False)
+        errs[model] = rbpf.evaluate(res, str(sim_drift / "relations.txt"))["trans_mean"]
+    m = json.loads((tmp_path / "forward" / "metrics.json").read_text())
+    f = m["forward_model"]
+    assert json.loads((tmp_path / "inverse" / "metrics.json").read_text())["forward_model"] is None
+    assert f["forward_map"]["loglik"] > f["inverse_map"]["loglik"] and f["converged"]
+    prob = np.load(tmp_path / "forward" / "map.npy")
+    assert set(np.unique(prob[np.isfinite(prob)]).tolist()) == {0.0, 1.0}
+    rows = (tmp_path / "forward" / "residuals.txt").read_text().splitlines()[1:]
+    assert len(rows) == m["updates"]
+    assert errs["forward"] <= 1.1 * errs["inverse"] + 0.002, errs
