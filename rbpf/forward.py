@@ -121,57 +121,64 @@ def beam_loglik(z, noret, first, hits, through, model):
     return math.log(p)
 
 
+# a beam's state in one row of 8 float64 (one cache line: a sweep reads it once for every cell it visits): the
+# distances of its first DEPTH occupied cells, how many there are, its log-likelihood, its reading, no-return
+D0, CNT, LL, Z, NORET = 0, 3, 4, 5, 6
+ROW = 8
+
+
 @njit(cache=True, inline="always")
-def _loglik_at(off, inc_d, b, pos, cnt, z, noret, model):
-    """log-likelihood of beam b whose first ``cnt`` (at most DEPTH) occupied cells are at list positions
-    ``pos[:cnt]``."""
+def _loglik_at(d, cnt, z, noret, model):
+    """log-likelihood of a beam whose first ``cnt`` (at most DEPTH) occupied cells lie at distances ``d[:cnt]``."""
     sigma, p_ret = model[4], model[7]
-    first = inc_d[off[b] + pos[0]] if cnt > 0 else math.inf
+    first = d[0] if cnt > 0 else math.inf
     hits = 0.0
     through = 1.0
     for q in range(cnt):
         if not noret:
-            e = (z - inc_d[off[b] + pos[q]]) / sigma
+            e = (z - d[q]) / sigma
             hits += through * p_ret * math.exp(-0.5 * e * e) / (sigma * 2.5066282746310002)
         through *= 1.0 - p_ret
     return beam_loglik(z, noret, first, hits, through, model)
 
 
 @njit(cache=True, inline="always")
-def _flipped(off, inc_cand, occ, b, rel, new, pos, cnt, out):
-    """The first occupied positions of beam b (``pos[:cnt]``) after the cell at list position ``rel`` turns
+def _flipped(off, inc_cand, inc_d, occ, b, dc, new, row, out):
+    """The distances of beam b's first occupied cells (``row[:CNT]``) after its cell at distance ``dc`` turns
     ``new``, written into ``out``; returns their count, or -1 where the flip changes none of them."""
+    cnt = int(row[CNT])
     if new:
-        if cnt == DEPTH and rel > pos[DEPTH - 1]:
+        if cnt == DEPTH and dc > row[DEPTH - 1]:
             return -1
         n = 0
         placed = False
         for q in range(cnt):
-            if not placed and rel < pos[q]:
-                out[n] = rel
+            if not placed and dc < row[q]:
+                out[n] = dc
                 n += 1
                 placed = True
             if n < DEPTH:
-                out[n] = pos[q]
+                out[n] = row[q]
                 n += 1
         if not placed and n < DEPTH:
-            out[n] = rel
+            out[n] = dc
             n += 1
         return n
     n = 0
     found = False
     for q in range(cnt):
-        if pos[q] == rel:
+        if row[q] == dc:
             found = True
         else:
-            out[n] = pos[q]
+            out[n] = row[q]
             n += 1
     if not found:
         return -1
     if cnt == DEPTH:                 # the next occupied cell along the beam moves up
-        for k in range(off[b] + pos[DEPTH - 1] + 1, off[b + 1]):
-            if occ[inc_cand[k]]:
-                out[n] = k - off[b]
+        last = row[DEPTH - 1]
+        for k in range(off[b], off[b + 1]):
+            if inc_d[k] > last and occ[inc_cand[k]]:
+                out[n] = inc_d[k]
                 n += 1
                 break
     return n
@@ -226,53 +233,51 @@ def _trace(rays, cand, geo, off, inc_cand, inc_d, fill):
 
 
 @njit(cache=True)
-def _invert(inc_cand, n_cand):
-    """The incidences by candidate cell: cand_off (n_cand + 1) and cand_inc (incidence indices)."""
+def _invert(off, inc_cand, inc_d, n_cand):
+    """The incidences by candidate cell: cand_off (n_cand + 1), and for each the beam and the cell's distance
+    along it (read in order by the sweeps)."""
     cnt = np.zeros(n_cand + 1, dtype=np.int64)
     for k in range(inc_cand.shape[0]):
         cnt[inc_cand[k] + 1] += 1
     cand_off = np.cumsum(cnt)
     at = cand_off[:-1].copy()
-    cand_inc = np.empty(inc_cand.shape[0], dtype=np.int32)
-    for k in range(inc_cand.shape[0]):
-        c = inc_cand[k]
-        cand_inc[at[c]] = k
-        at[c] += 1
-    return cand_off, cand_inc
+    cand_beam = np.empty(inc_cand.shape[0], dtype=np.int32)
+    cand_d = np.empty(inc_cand.shape[0], dtype=np.float32)
+    for b in range(off.shape[0] - 1):
+        for k in range(off[b], off[b + 1]):
+            c = inc_cand[k]
+            cand_beam[at[c]] = b
+            cand_d[at[c]] = inc_d[k]
+            at[c] += 1
+    return cand_off, cand_beam, cand_d
 
 
 @njit(cache=True, parallel=True)
-def _along(off, inc_cand, occ, pos, cnt):
-    """Every beam's first DEPTH occupied cells (list positions) and their count."""
+def _along(off, inc_cand, inc_d, occ, rows, model):
+    """Every beam's first DEPTH occupied cells (their distances), their count and its log-likelihood."""
     for b in prange(off.shape[0] - 1):
         n = 0
         for k in range(off[b], off[b + 1]):
             if occ[inc_cand[k]]:
-                pos[b, n] = k - off[b]
+                rows[b, n] = inc_d[k]
                 n += 1
                 if n == DEPTH:
                     break
-        cnt[b] = n
-
-
-@njit(cache=True, parallel=True)
-def _all_loglik(off, inc_d, pos, cnt, z, noret, model, ll):
-    for b in prange(off.shape[0] - 1):
-        ll[b] = _loglik_at(off, inc_d, b, pos[b], cnt[b], z[b], noret[b], model)
+        rows[b, CNT] = n
+        rows[b, LL] = _loglik_at(rows[b], n, rows[b, Z], rows[b, NORET] > 0.5, model)
 
 
 @njit(cache=True)
-def _sweep(index, state, beams, l0, model, buf):
+def _sweep(index, state, l0, model, buf):
     """One coordinate-ascent sweep over the candidate cells in order: each takes the value with the higher
     objective, the beams through it evaluated with the cell flipped. ``index`` = (off, inc_cand, inc_d,
-    cand_off, cand_inc), ``state`` = (occ, pos, cnt, ll, dirty), ``beams`` = (z, noret), ``buf`` = (positions,
-    log-likelihoods, counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are
-    evaluated: a cell none of whose beams changed since it was last evaluated would not flip now either. A
-    flip marks every candidate cell on the beams it changed. Returns (flips, gain)."""
-    off, inc_cand, inc_d, cand_off, cand_inc = index
-    occ, pos, cnt, ll, dirty = state
-    z, noret = beams
-    bpos, bll, bcnt = buf
+    cand_off, cand_beam, cand_d), ``state`` = (occ, rows, dirty), ``buf`` = (distances, log-likelihoods,
+    counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are evaluated: a cell
+    none of whose beams changed since it was last evaluated would not flip now either. A flip marks every
+    candidate cell on the beams it changed. Returns (flips, gain)."""
+    off, inc_cand, inc_d, cand_off, cand_beam, cand_d = index
+    occ, rows, dirty = state
+    bd, bll, bcnt = buf
     flips = 0
     gain = 0.0
     for c in range(occ.shape[0]):
@@ -281,34 +286,36 @@ def _sweep(index, state, beams, l0, model, buf):
         dirty[c] = False
         new = 1 - occ[c]
         delta = l0 if new else -l0
-        lo = 0
         for p in range(cand_off[c], cand_off[c + 1]):
-            k = cand_inc[p]
-            # the beams through a cell come in increasing order: each search starts at the last one found
-            b = lo + np.searchsorted(off[lo:], k, side="right") - 1
-            lo = b
+            b = cand_beam[p]
             q = p - cand_off[c]
-            n = _flipped(off, inc_cand, occ, b, k - off[b], new, pos[b], cnt[b], bpos[q])
+            row = rows[b]
+            n = _flipped(off, inc_cand, inc_d, occ, b, np.float64(cand_d[p]), new, row, bd[q])
             bcnt[q] = n
             if n >= 0:
-                bll[q] = _loglik_at(off, inc_d, b, bpos[q], n, z[b], noret[b], model)
-                delta += bll[q] - ll[b]
+                bll[q] = _loglik_at(bd[q], n, row[Z], row[NORET] > 0.5, model)
+                delta += bll[q] - row[LL]
         if delta <= TOL:
             continue
         occ[c] = new
         flips += 1
         gain += delta
-        lo = 0
         for p in range(cand_off[c], cand_off[c + 1]):
-            b = lo + np.searchsorted(off[lo:], cand_inc[p], side="right") - 1
-            lo = b
             q = p - cand_off[c]
             if bcnt[q] >= 0:
-                cnt[b] = bcnt[q]
+                b = cand_beam[p]
+                # the cells whose flip this beam's change can alter: up to its last counted occupied cell,
+                # before or after (past a third occupied cell a flip changes nothing)
+                reach = math.inf
+                if rows[b, CNT] == DEPTH and bcnt[q] == DEPTH:
+                    reach = max(rows[b, DEPTH - 1], bd[q, DEPTH - 1])
                 for r in range(bcnt[q]):
-                    pos[b, r] = bpos[q, r]
-                ll[b] = bll[q]
+                    rows[b, r] = bd[q, r]
+                rows[b, CNT] = bcnt[q]
+                rows[b, LL] = bll[q]
                 for k in range(off[b], off[b + 1]):
+                    if inc_d[k] > reach:
+                        break
                     dirty[inc_cand[k]] = True
         dirty[c] = False
     return flips, gain
@@ -418,31 +425,29 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     _trace(arrays, cand, geo, off, inc_cand, inc_d, True)
     if off[-1] >= 2**31:
         raise ValueError(f"{off[-1]} beam-cell pairs: more than the forward map's index holds")
-    cand_off, cand_inc = _invert(inc_cand, cj.size)
-    index = (off, inc_cand, inc_d, cand_off, cand_inc)
+    cand_off, cand_beam, cand_d = _invert(off, inc_cand, inc_d, cj.size)
+    index = (off, inc_cand, inc_d, cand_off, cand_beam, cand_d)
     most = max(int(np.diff(cand_off).max()) if cj.size else 0, 1)
-    buf = (np.empty((most, DEPTH), dtype=np.int64), np.empty(most), np.empty(most, dtype=np.int64))
+    buf = (np.empty((most, DEPTH)), np.empty(most), np.empty(most, dtype=np.int64))
     if l0 is None:
         share = min(max(start.sum() / max(observed.sum(), 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
-    pos = np.zeros((nb, DEPTH), dtype=np.int64)
-    cnt = np.zeros(nb, dtype=np.int64)
-    ll = np.empty(nb)
+    rows = np.zeros((nb, ROW))
+    rows[:, Z] = rays.z
+    rows[:, NORET] = rays.noret
 
     def fit(occ):
-        _along(off, inc_cand, occ, pos, cnt)
-        valid = np.arange(DEPTH)[None, :] < cnt[:, None]
-        at = np.minimum(off[:-1, None] + np.where(valid, pos, 0), max(inc_d.shape[0] - 1, 0))
-        dist = np.where(valid, inc_d[at] if inc_d.shape[0] else 0.0, np.inf)
+        _along(off, inc_cand, inc_d, occ, rows, BeamModel(z_max=max_urange).as_tuple())
+        cnt = rows[:, CNT].astype(np.int64)
+        dist = np.where(np.arange(DEPTH)[None, :] < cnt[:, None], rows[:, D0:D0 + DEPTH], np.inf)
         return fit_model(rays.z, rays.noret, dist, cnt, max_urange, res, start=BeamModel(z_max=max_urange))
 
     def ascend(occ, mt):
-        _along(off, inc_cand, occ, pos, cnt)
-        _all_loglik(off, inc_d, pos, cnt, rays.z, rays.noret, mt, ll)
-        objective, flips = [float(ll.sum() + l0 * occ.sum())], []
+        _along(off, inc_cand, inc_d, occ, rows, mt)
+        objective, flips = [float(rows[:, LL].sum() + l0 * occ.sum())], []
         dirty = np.ones(occ.shape[0], dtype=np.bool_)
         for _ in range(max_sweeps):
-            n, g = _sweep(index, (occ, pos, cnt, ll, dirty), (rays.z, rays.noret), float(l0), mt, buf)
+            n, g = _sweep(index, (occ, rows, dirty), float(l0), mt, buf)
             flips.append(int(n))
             objective.append(objective[-1] + float(g))
             if n == 0:
@@ -454,13 +459,11 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
         ascend(occ, model.as_tuple())
         model = fit(occ)
     mt = model.as_tuple()
-    ll_start = np.empty(nb)
-    first_occ = start[cj, ci].astype(np.uint8)
-    _along(off, inc_cand, first_occ, pos, cnt)
-    _all_loglik(off, inc_d, pos, cnt, rays.z, rays.noret, mt, ll_start)
+    _along(off, inc_cand, inc_d, start[cj, ci].astype(np.uint8), rows, mt)
+    ll_start = rows[:, LL].copy()
     objective, flips = ascend(occ, mt)
-    first = np.full(nb, np.inf)
-    first[cnt > 0] = inc_d[off[:-1][cnt > 0] + pos[cnt > 0, 0]]
+    ll = rows[:, LL].copy()
+    first = np.where(rows[:, CNT] > 0, rows[:, D0], np.inf)
     out = np.zeros((h, w), dtype=np.bool_)
     out[cj, ci] = occ.astype(np.bool_)
     return ForwardMap(out, observed, model, float(l0), objective, flips, ll, ll_start, first, int(cj.size),

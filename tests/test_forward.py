@@ -46,23 +46,23 @@ def test_beam_loglik_matches_its_written_out_twin():
     off = np.array([0, 5])
     d = np.array([1.0, 2.98, 3.03, 3.06, 5.0], dtype=np.float32)
     cells = np.arange(5, dtype=np.int32)
-    pos = np.zeros(F.DEPTH, dtype=np.int64)
-    out = np.zeros(F.DEPTH, dtype=np.int64)
+    out = np.zeros(F.DEPTH)
     for z, noret in ((3.0, False), (0.5, False), (20.0, True)):
         for pattern in range(32):
             occ = np.array([(pattern >> k) & 1 for k in range(5)], dtype=np.uint8)
             along = [float(d[k]) for k in range(5) if occ[k]][:F.DEPTH]
-            cnt = len(along)
-            pos[:cnt] = [k for k in range(5) if occ[k]][:F.DEPTH]
-            got = F._loglik_at(off, d, 0, pos, cnt, z, noret, m.as_tuple())
+            row = np.zeros(F.ROW)
+            row[:len(along)] = along
+            row[F.CNT] = len(along)
+            got = F._loglik_at(row, len(along), z, noret, m.as_tuple())
             assert got == pytest.approx(beam_loglik_ref(z, noret, along, m.as_tuple()), rel=1e-9, abs=1e-12)
             for k in range(5):
                 flipped = occ.copy()
                 flipped[k] ^= 1
-                n = F._flipped(off, cells, occ, 0, k, int(flipped[k]), pos, cnt, out)
-                want = [kk for kk in range(5) if flipped[kk]][:F.DEPTH]
+                n = F._flipped(off, cells, d, occ, 0, float(d[k]), int(flipped[k]), row, out)
+                want = [float(d[kk]) for kk in range(5) if flipped[kk]][:F.DEPTH]
                 if n < 0:
-                    assert want == list(pos[:cnt])          # the flip changed none of the first cells
+                    assert want == along                    # the flip changed none of the first cells
                 else:
                     assert list(out[:n]) == want
 
