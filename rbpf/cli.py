@@ -11,9 +11,10 @@ import sys
 from rbpf.errors import RbpfError, UsageError
 
 
-def _config_options(p: argparse.ArgumentParser, groups=None) -> None:
-    """Every parameter as an option of its name; those of ``groups`` (all when None) shown in --help, grouped,
-    each with its meaning and default from the configuration's field metadata; the others still accepted."""
+def _config_options(p: argparse.ArgumentParser, groups=None, leave_out=()) -> None:
+    """Every parameter as an option of its name (but ``leave_out``, which the command spells its own way);
+    those of ``groups`` (all when None) shown in --help, grouped, each with its meaning and default from the
+    configuration's field metadata; the others still accepted."""
     import dataclasses
 
     from rbpf.config import GROUPS, Config
@@ -24,6 +25,8 @@ def _config_options(p: argparse.ArgumentParser, groups=None) -> None:
     p.usage = f"{p.prog} [LOG] [options]"
     boxes = {g: p.add_argument_group(f"{g} parameters") for g in GROUPS if g in shown}
     for f in dataclasses.fields(Config):
+        if f.name in leave_out:
+            continue
         group, meaning = f.metadata["group"], f.metadata["help"]
         kind = {"particles": int, "seed": int}.get(f.name)
         if group not in boxes:
@@ -100,7 +103,7 @@ def cmd_map(args) -> int:
 
     cfg = _config_from(args)
     m = MapJob(args.log, args.out, cfg, poses=args.poses, skip_bad_lines=args.skip_bad_lines,
-               progress=_shown()).run()
+               progress=_shown(), model=args.model).run()
     _report_skipped(m)
     _report_ranges(m)
     _done(f"map: {m['scans_integrated']} scans -> {args.out}/map.pgm ({m['map']['width']}x{m['map']['height']} "
@@ -345,9 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
     s.add_argument("--poses", default="odometry", metavar="odometry|FILE",
                    help="'odometry' (default) or a 't x y theta' trajectory file (e.g. a run's trajectory.txt)")
-    _config_options(s, ("map", "input"))
-    s.add_argument("--model", dest="cfg_mapModel", metavar="inverse|forward", default=None,
-                   help="the same as --mapModel: 'inverse' (log-odds) or 'forward' (the MAP map of a beam model)")
+    s.add_argument("--model", choices=["inverse", "forward"], default="inverse",
+                   help="'inverse' (log-odds of the inverse sensor model, the default here) or 'forward' (the map "
+                        "that best explains every beam under a beam model; slower)")
+    _config_options(s, ("map", "input"), leave_out=("mapModel",))
     s.set_defaults(func=cmd_map)
 
     s = sub.add_parser("odometry", help="scan-matching-only trajectory (kiss-icp) and its map")

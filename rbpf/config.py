@@ -49,8 +49,8 @@ class Config:
     maxUrange: float | None = _p(None, MAP, 'rays are cut here (m; from the log when not set)')
     lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
     lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
-    mapModel: str = _p("inverse", MAP, "the final map: 'inverse' (log-odds of the inverse sensor model) or "
-                       "'forward' (the map that best explains every beam under a beam model; slower)")
+    mapModel: str = _p("forward", MAP, "the final map: 'forward' (the map that best explains every beam under a "
+                       "beam model fitted to the log; the refinement matches against it) or 'inverse' (log-odds)")
     # ---- the scan score
     sigma: float = _p(0.05, MATCHING, "the climb's score exp(-d^2 / (2 sigma^2)), annealed (m)")
     lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -18,13 +19,14 @@ class MapJob:
     """``rbpf map``: the known-pose mapper along raw odometry or a trajectory file."""
 
     def __init__(self, log, out_dir, cfg: Config, poses: str = "odometry", skip_bad_lines=False,
-                 progress: bool | None = None):
+                 progress: bool | None = None, model: str = "inverse"):
         self.log = resolve_log(log)
         self.out_dir = out_dir
         self.poses = poses
         self.skip_bad_lines = skip_bad_lines
         self.progress = progress
-        self.cfg = cfg
+        # the map drawn: 'inverse' (log-odds) or 'forward' (rbpf.forward), whatever the run's mapModel says
+        self.cfg = dataclasses.replace(cfg, mapModel=model)
 
     def run(self) -> dict:
         from rbpf.outputs import output_dir

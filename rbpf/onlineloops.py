@@ -196,9 +196,18 @@ class FilterLoops:
         self.last = None
         self.seconds = 0.0
         self.checks = 0
+        self.summary_kept = None
 
     def summary(self) -> dict:
+        if self.closer is None:
+            return self.summary_kept
         return {**self.closer.summary(), "checks": self.checks}
+
+    def release(self) -> None:
+        """The filter is done: keep the counts of the summary, free the closer's graph, points and submaps."""
+        self.summary_kept = self.summary()
+        self.closer = None
+        self.scans = None
 
     def after_update(self, pf) -> bool:
         """Called after each update (its scan kept); True when the particles were restarted on a corrected

@@ -230,6 +230,7 @@ class RunJob:
         pf.times["read"] = t_read
         if online is not None:
             pf.times["loops_online"] = online.seconds
+            online.release()           # its graph, points and local maps: the final map takes their memory
         self.online = online
         if hasattr(reader, "seconds"):            # kiss-icp odometry (inside the read time)
             pf.times["odometry"] = reader.seconds

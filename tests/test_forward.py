@@ -162,7 +162,7 @@ def test_forward_map_holds_thin_walls_the_inverse_map_blurs(tmp_path, world):
 
 
 def test_bad_map_model_is_one_line(tmp_path, capsys):
-    assert main(["map", "--out", str(tmp_path / "m"), "--mapModel", "backward"]) != 0
+    assert main(["run", "--out", str(tmp_path / "m"), "--mapModel", "backward"]) != 0
     err = capsys.readouterr().err
     assert "mapModel" in err and "'forward'" in err and "Traceback" not in err
 
