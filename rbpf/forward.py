@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from rbpf.occupancy import FREE_THRESH, OCCUPIED_THRESH
 from scanmatch.tiles import HITS, MX, MY, STATE
 
 BAND = 2                # cells round each hit's end cell whose occupancy is optimised
@@ -480,7 +481,7 @@ def objective_of(occ_cells, prob, origin, res, rays: Rays, max_urange, model: Be
 
 # ---- from the known-pose mapper's grid to the outputs -------------------------------------------------
 class Built(NamedTuple):
-    prob: np.ndarray           # the map to write: 1 occupied, 0 free, NaN never observed
+    prob: np.ndarray           # the map to write: 1 occupied, 0 free, NaN unknown
     origin: tuple
     fm: ForwardMap
     rays: Rays
@@ -498,9 +499,11 @@ def build(grids, scans, poses, cfg) -> Built:
     prob, origin = dense_map(grids, 0)
     rays = collect_rays(scans, np.asarray(poses, dtype=np.float64), cfg.maxRange, cfg.maxUrange)
     fm = forward_map(prob, origin, cfg.delta, rays, cfg.maxUrange)
-    observed = fm.observed | fm.occ
-    out = np.where(fm.occ, 1.0, np.where(observed, 0.0, np.nan)).astype(np.float32)
-    inverse_occ = np.isfinite(prob) & (np.nan_to_num(prob, nan=0.0) > 0.65)
+    inverse_occ = np.isfinite(prob) & (np.nan_to_num(prob, nan=0.0) > OCCUPIED_THRESH)
+    # free: where the inverse map calls the cell free, or its wall the forward map takes away; the rest
+    # (never seen, crossed only by no-return rays past a wall, or little evidence either way) stays unknown
+    free = (np.nan_to_num(prob, nan=0.5) < FREE_THRESH) | inverse_occ
+    out = np.where(fm.occ, 1.0, np.where(free, 0.0, np.nan)).astype(np.float32)
     m = fm.model
     info = {
         "beam_model": {"w_hit": m.w_hit, "w_short": m.w_short, "w_max": m.w_max, "w_rand": m.w_rand,
