@@ -44,7 +44,7 @@ class MapJob:
         inverse model."""
         if self.kept is None:
             return None
-        from rbpf.forward import build
+        from rbpf.forwardmap import build
 
         _, scans, poses = zip(*self.kept) if self.kept else ((), (), ())
         return build(grids, scans, poses, self.cfg)
@@ -97,7 +97,7 @@ class MapJob:
 
         forward = None
         if built is not None:
-            from rbpf.forward import write_residuals
+            from rbpf.forwardmap import write_residuals
 
             prob, origin = built.prob, built.origin
             forward = {**built.info, **write_residuals(self.out_dir, built, [k[0] for k in self.kept], self.cfg.delta)}

@@ -310,7 +310,7 @@ class RunJob:
         built = None
         if cfg.mapModel == "forward":
             # the MAP map of the beam model from the same scans and poses; the refinement matches against it
-            from rbpf.forward import build, restate
+            from rbpf.forwardmap import build, restate
 
             built = build(grids, upd_scans_read(), upd_poses, cfg)
             restate(grids, built)
@@ -324,7 +324,7 @@ class RunJob:
         info = write_map(self.out_dir, prob, origin, cfg.delta)
         forward = None
         if built is not None:
-            from rbpf.forward import write_residuals
+            from rbpf.forwardmap import write_residuals
 
             stamps = [st["stamps"][int(k)] for k in upd_scans]
             forward = {**built.info, **write_residuals(self.out_dir, built, stamps, cfg.delta)}

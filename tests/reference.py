@@ -237,7 +237,8 @@ def beam_loglik_ref(z, noret, along, model):
         return math.log(w_max + w_hit * (1.0 - p_ret) ** len(along))
     p = w_rand / z_max
     for k, d in enumerate(along):
-        p += w_hit * p_ret * (1.0 - p_ret) ** k / (sigma * math.sqrt(2 * math.pi)) * math.exp(-0.5 * ((z - d) / sigma) ** 2)
+        gauss = math.exp(-0.5 * ((z - d) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+        p += w_hit * p_ret * (1.0 - p_ret) ** k * gauss
     if not along or z < along[0]:
         norm = 1.0 if not along else 1.0 - math.exp(-lam * along[0])
         p += w_short * lam * math.exp(-lam * z) / norm
