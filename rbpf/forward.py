@@ -379,7 +379,6 @@ def fit_model(z, noret, dist, count, z_max, res, passes=EM_PASSES, start=BeamMod
 # ---- the map -----------------------------------------------------------------------------------------
 class ForwardMap(NamedTuple):
     occ: np.ndarray            # (H, W) bool: the MAP map's occupied cells
-    observed: np.ndarray       # (H, W) bool: cells some ray crossed (the inverse map's observed ones)
     model: BeamModel
     l0: float
     objective: list            # the objective after the start and after each sweep
@@ -465,7 +464,7 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     first = np.where(rows[:, CNT] > 0, rows[:, D0], np.inf)
     out = np.zeros((h, w), dtype=np.bool_)
     out[cj, ci] = occ.astype(np.bool_)
-    return ForwardMap(out, observed, model, float(l0), objective, flips, ll, ll_start, first, int(cj.size),
+    return ForwardMap(out, model, float(l0), objective, flips, ll, ll_start, first, int(cj.size),
                       int(off[-1]))
 
 

@@ -107,9 +107,8 @@ def _save(fig, path, dpi):
     plt.close(fig)
 
 
-def trajectory_plot(path, prob, origin, resolution, paths, title: str) -> None:
-    """A PNG at ``path``: the map with each of ``paths`` ((label, (N, 2+) xy, colour, line width)) over it,
-    axes in metres, a scale bar and a legend; at most 1600 pixels wide."""
+def _map_figure(prob, origin, resolution):
+    """A figure of the map alone, axes in metres, at most 1600 pixels wide: (fig, ax, span in metres)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -118,16 +117,26 @@ def trajectory_plot(path, prob, origin, resolution, paths, title: str) -> None:
     h, w = prob.shape
     aspect = h / max(w, 1)
     fig, ax = plt.subplots(figsize=(12.0, float(np.clip(12.0 * aspect, 4.0, 14.0)) + 0.8), constrained_layout=True)
-    span = _draw_map(ax, prob, origin, resolution)
+    return fig, ax, _draw_map(ax, prob, origin, resolution)
+
+
+def _finish_map_figure(fig, ax, span, title, path) -> None:
+    _scale_bar(ax, span)
+    ax.legend(loc="upper right", fontsize=9)
+    ax.set_title(title, fontsize=10)
+    _save(fig, path, dpi=130)
+
+
+def trajectory_plot(path, prob, origin, resolution, paths, title: str) -> None:
+    """A PNG at ``path``: the map with each of ``paths`` ((label, (N, 2+) xy, colour, line width)) over it,
+    axes in metres, a scale bar and a legend; at most 1600 pixels wide."""
+    fig, ax, span = _map_figure(prob, origin, resolution)
     for label, xy, colour, width in paths:
         xy = np.asarray(xy)
         if xy.shape[0]:
             ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=width, label=label)
             ax.plot(xy[:1, 0], xy[:1, 1], "o", color=colour, ms=4)
-    _scale_bar(ax, span)
-    ax.legend(loc="upper right", fontsize=9)
-    ax.set_title(title, fontsize=10)
-    _save(fig, path, dpi=130)
+    _finish_map_figure(fig, ax, span, title, path)
 
 
 def compare_figure(path, panels, overlay_rgb, extent, limits, colours) -> list:
@@ -184,18 +193,7 @@ def compare_figure(path, panels, overlay_rgb, extent, limits, colours) -> list:
 
 def residual_plot(path, prob, origin, resolution, hx, hy, nx, ny, title: str) -> None:
     """A PNG at ``path``: the map with the points ``(hx, hy)`` (red) and ``(nx, ny)`` (blue) over it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    h, w = prob.shape
-    aspect = h / max(w, 1)
-    fig, ax = plt.subplots(figsize=(12.0, float(np.clip(12.0 * aspect, 4.0, 14.0)) + 0.8), constrained_layout=True)
-    span = _draw_map(ax, prob, origin, resolution)
+    fig, ax, span = _map_figure(prob, origin, resolution)
     ax.plot(hx, hy, ".", color="tab:red", ms=2, label=f"readings the map explains worst ({len(hx)})")
     ax.plot(nx, ny, ".", color="tab:blue", ms=2, label=f"no-returns through a wall of the map ({len(nx)})")
-    _scale_bar(ax, span)
-    ax.legend(loc="upper right", fontsize=9)
-    ax.set_title(title, fontsize=10)
-    _save(fig, path, dpi=130)
+    _finish_map_figure(fig, ax, span, title, path)
