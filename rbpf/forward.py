@@ -43,6 +43,7 @@ MAX_SWEEPS = 50
 EM_PASSES = 10
 DEPTH = 3              # occupied cells a beam reaches: past the third it counts as absorbed
 TOL = 1e-9              # a flip must raise the objective by more than this
+SPLIT = 7.0             # a cell more than this many hit sigmas before a beam's reading is one the beam passes
 
 
 class BeamModel(NamedTuple):
@@ -232,23 +233,49 @@ def _trace(rays, cand, geo, off, inc_cand, inc_d, fill):
 
 
 @njit(cache=True)
-def _invert(off, inc_cand, inc_d, n_cand):
+def _invert(off, inc_cand, inc_d, n_cand, z, noret, split):
     """The incidences by candidate cell: cand_off (n_cand + 1), and for each the beam and the cell's distance
-    along it (read in order by the sweeps)."""
+    along it (read in order by the sweeps). A cell's beams that end near it come first, then those that pass
+    it (the cell lies more than ``split`` m before their reading, or the beam is a no-return): cand_pass[c] is
+    where the passing ones start."""
     cnt = np.zeros(n_cand + 1, dtype=np.int64)
-    for k in range(inc_cand.shape[0]):
-        cnt[inc_cand[k] + 1] += 1
+    ends = np.zeros(n_cand, dtype=np.int64)
+    for b in range(off.shape[0] - 1):
+        for k in range(off[b], off[b + 1]):
+            c = inc_cand[k]
+            cnt[c + 1] += 1
+            if not noret[b] and inc_d[k] >= z[b] - split:
+                ends[c] += 1
     cand_off = np.cumsum(cnt)
-    at = cand_off[:-1].copy()
+    cand_pass = cand_off[:-1] + ends
+    at_end = cand_off[:-1].copy()
+    at_pass = cand_pass.copy()
     cand_beam = np.empty(inc_cand.shape[0], dtype=np.int32)
     cand_d = np.empty(inc_cand.shape[0], dtype=np.float32)
     for b in range(off.shape[0] - 1):
         for k in range(off[b], off[b + 1]):
             c = inc_cand[k]
-            cand_beam[at[c]] = b
-            cand_d[at[c]] = inc_d[k]
-            at[c] += 1
-    return cand_off, cand_beam, cand_d
+            if not noret[b] and inc_d[k] >= z[b] - split:
+                q = at_end[c]
+                at_end[c] += 1
+            else:
+                q = at_pass[c]
+                at_pass[c] += 1
+            cand_beam[q] = b
+            cand_d[q] = inc_d[k]
+    return cand_off, cand_pass, cand_beam, cand_d
+
+
+@njit(cache=True, inline="always")
+def _pass_bound(model, split):
+    """The most a beam's log-likelihood can rise when a cell more than ``split`` m before its reading turns
+    occupied: the cell adds a return at least ``split`` from the reading, every other term stays or falls (the
+    cells behind it return less, a short reading can no longer be one), and the beam's probability is at least
+    the random readings' density."""
+    w_hit, w_rand, sigma, z_max, p_ret = model[0], model[3], model[4], model[6], model[7]
+    e = split / sigma
+    g = math.exp(-0.5 * e * e) / (sigma * 2.5066282746310002)
+    return math.log1p(w_hit * p_ret * g / (w_rand / z_max)) + 1e-12
 
 
 @njit(cache=True, parallel=True)
@@ -266,17 +293,38 @@ def _along(off, inc_cand, inc_d, occ, rows, model):
         rows[b, LL] = _loglik_at(rows[b], n, rows[b, Z], rows[b, NORET] > 0.5, model)
 
 
+@njit(cache=True, inline="always")
+def _try(index, occ, rows, model, buf, c, p, new):
+    """Beam ``cand_beam[p]`` with candidate cell c turned ``new``: its new first cells and log-likelihood into
+    ``buf`` at c's slot; returns the change of its log-likelihood (0 where the flip changes none of them)."""
+    off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d = index
+    bd, bll, bcnt = buf
+    b = cand_beam[p]
+    q = p - cand_off[c]
+    row = rows[b]
+    n = _flipped(off, inc_cand, inc_d, occ, b, np.float64(cand_d[p]), new, row, bd[q])
+    bcnt[q] = n
+    if n < 0:
+        return 0.0
+    bll[q] = _loglik_at(bd[q], n, row[Z], row[NORET] > 0.5, model)
+    return bll[q] - row[LL]
+
+
 @njit(cache=True)
-def _sweep(index, state, l0, model, buf):
+def _sweep(index, state, l0, model, buf, split):
     """One coordinate-ascent sweep over the candidate cells in order: each takes the value with the higher
     objective, the beams through it evaluated with the cell flipped. ``index`` = (off, inc_cand, inc_d,
-    cand_off, cand_beam, cand_d), ``state`` = (occ, rows, dirty), ``buf`` = (distances, log-likelihoods,
-    counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are evaluated: a cell
-    none of whose beams changed since it was last evaluated would not flip now either. A flip marks every
-    candidate cell on the beams it changed. Returns (flips, gain)."""
-    off, inc_cand, inc_d, cand_off, cand_beam, cand_d = index
+    cand_off, cand_pass, cand_beam, cand_d), ``state`` = (occ, rows, dirty), ``buf`` = (distances,
+    log-likelihoods, counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are
+    evaluated: a cell none of whose beams changed since it was last evaluated would not flip now either. A
+    free cell's beams that end near it are evaluated first, then those that pass it, each of which can add at
+    most ``_pass_bound``: as soon as the rest cannot lift the change above TOL the cell stays free without
+    reading them (the same decision). A
+    flip marks every candidate cell on the beams it changed. Returns (flips, gain)."""
+    off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d = index
     occ, rows, dirty = state
     bd, bll, bcnt = buf
+    eps = _pass_bound(model, split)
     flips = 0
     gain = 0.0
     for c in range(occ.shape[0]):
@@ -285,16 +333,17 @@ def _sweep(index, state, l0, model, buf):
         dirty[c] = False
         new = 1 - occ[c]
         delta = l0 if new else -l0
-        for p in range(cand_off[c], cand_off[c + 1]):
-            b = cand_beam[p]
-            q = p - cand_off[c]
-            row = rows[b]
-            n = _flipped(off, inc_cand, inc_d, occ, b, np.float64(cand_d[p]), new, row, bd[q])
-            bcnt[q] = n
-            if n >= 0:
-                bll[q] = _loglik_at(bd[q], n, row[Z], row[NORET] > 0.5, model)
-                delta += bll[q] - row[LL]
-        if delta <= TOL:
+        for p in range(cand_off[c], cand_pass[c]):
+            delta += _try(index, occ, rows, model, buf, c, p, new)
+        rest = cand_off[c + 1] - cand_pass[c]
+        stays = new and delta + rest * eps <= TOL
+        p = cand_pass[c]
+        while not stays and p < cand_off[c + 1]:
+            delta += _try(index, occ, rows, model, buf, c, p, new)
+            p += 1
+            rest -= 1
+            stays = new and delta + rest * eps <= TOL
+        if stays or delta <= TOL:
             continue
         occ[c] = new
         flips += 1
@@ -332,6 +381,52 @@ def _band(ex, ey, i0, j0, res, h, w, band, out):
 
 
 # ---- the model's parameters -------------------------------------------------------------------------
+@njit(cache=True)
+def _em_step(z, noret, dist, count, model):
+    """One expectation step of ``fit_model``: the sums of the causes' responsibilities over the beams and the
+    weighted sums the maximisation needs, in one pass (numbered as the returned array)."""
+    w_hit, w_short, w_max, w_rand, sigma, lam, z_max, p_ret = model
+    out = np.zeros(8)      # hit, pass, short, max, rand, hit * (z - d)^2, short * z, return trials
+    norm_hit = 1.0 / (sigma * 2.5066282746310002)
+    depth = dist.shape[1]
+    ph = np.empty(depth)
+    for b in range(z.shape[0]):
+        zb = z[b]
+        p_short = p_rand = p_max = p_pass = 0.0
+        tot = 0.0
+        ret = p_ret
+        for k in range(depth):
+            ph[k] = 0.0
+            if not noret[b] and math.isfinite(dist[b, k]):
+                e = (zb - dist[b, k]) / sigma
+                ph[k] = w_hit * ret * math.exp(-0.5 * e * e) * norm_hit
+            tot += ph[k]
+            ret *= 1.0 - p_ret
+        first = dist[b, 0]
+        if noret[b]:
+            p_max = w_max
+            p_pass = w_hit * (1.0 - p_ret) ** count[b]
+        else:
+            p_rand = w_rand / z_max
+            if zb < first:
+                norm = 1.0 - math.exp(-lam * first) if math.isfinite(first) else 1.0
+                p_short = w_short * lam * math.exp(-lam * zb) / max(norm, 1e-12)
+        tot = max(tot + p_short + p_rand + p_max + p_pass, 1e-300)
+        for k in range(depth):
+            r = ph[k] / tot
+            out[0] += r
+            if r > 0.0:
+                out[5] += r * (zb - dist[b, k]) ** 2
+            out[7] += r * (k + 1)
+        out[1] += p_pass / tot
+        out[2] += p_short / tot
+        out[3] += p_max / tot
+        out[4] += p_rand / tot
+        out[6] += p_short / tot * zb
+        out[7] += p_pass / tot * count[b]
+    return out
+
+
 def fit_model(z, noret, dist, count, z_max, res, passes=EM_PASSES, start=BeamModel()) -> BeamModel:
     """The mixture fitted by expectation maximisation (Probabilistic Robotics Table 6.2) to the readings ``z``
     given the distances ``dist`` (B, K) of the first K occupied cells along each beam (inf beyond) and the
@@ -339,37 +434,19 @@ def fit_model(z, noret, dist, count, z_max, res, passes=EM_PASSES, start=BeamMod
     reading, a random one, a no-return from a dropout or from a beam that passed every occupied cell. The hit
     Gaussian's sigma at least SIGMA_FLOOR cells, the return probability within [0.5, 0.999]."""
     m = start._replace(z_max=float(z_max))
-    hit = ~noret
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    noret = np.ascontiguousarray(noret, dtype=np.bool_)
+    dist = np.ascontiguousarray(dist, dtype=np.float64)
+    count = np.ascontiguousarray(count, dtype=np.int64)
     n = float(z.shape[0])
-    depth = dist.shape[1]
-    order = np.arange(1, depth + 1)
-    has = np.isfinite(dist)
-    dd = np.where(has, dist, 0.0)
-    first = dist[:, 0]
     for _ in range(passes):
-        e = (z[:, None] - dd) / m.sigma
-        ret = m.p_ret * (1.0 - m.p_ret) ** (order - 1)
-        p_hit = np.where(hit[:, None] & has,
-                         m.w_hit * ret * np.exp(-0.5 * e * e) / (m.sigma * math.sqrt(2 * math.pi)), 0.0)
-        with np.errstate(over="ignore", invalid="ignore"):
-            norm = np.where(np.isfinite(first), 1.0 - np.exp(-m.lam * np.where(np.isfinite(first), first, 0.0)), 1.0)
-            p_short = np.where(hit & (z < first), m.w_short * m.lam * np.exp(-m.lam * z) / np.maximum(norm, 1e-12),
-                               0.0)
-        p_rand = np.where(hit, m.w_rand / m.z_max, 0.0)
-        p_max = np.where(noret, m.w_max, 0.0)
-        p_pass = np.where(noret, m.w_hit * (1.0 - m.p_ret) ** count, 0.0)
-        tot = np.maximum(p_hit.sum(axis=1) + p_short + p_rand + p_max + p_pass, 1e-300)
-        e_hit, e_short, e_rand = p_hit / tot[:, None], p_short / tot, p_rand / tot
-        e_max, e_pass = p_max / tot, p_pass / tot
-        w = np.array([e_hit.sum() + e_pass.sum(), e_short.sum(), e_max.sum(), e_rand.sum()]) / n
+        s_hit, s_pass, s_short, s_max, s_rand, s_sq, s_z, trials = _em_step(z, noret, dist, count, m.as_tuple())
+        w = np.array([s_hit + s_pass, s_short, s_max, s_rand]) / n
         w = np.maximum(w, 1e-4)
         w /= w.sum()
-        s_hit = e_hit.sum()
-        sigma = math.sqrt((e_hit * (z[:, None] - dd) ** 2).sum() / s_hit) if s_hit > 0 else m.sigma
+        sigma = math.sqrt(s_sq / s_hit) if s_hit > 0 else m.sigma
         sigma = max(sigma, SIGMA_FLOOR * res)
-        s_short = e_short.sum()
-        lam = s_short / max((e_short * z).sum(), 1e-9) if s_short > 0 else m.lam
-        trials = (e_hit * order).sum() + (e_pass * count).sum()
+        lam = s_short / max(s_z, 1e-9) if s_short > 0 else m.lam
         p_ret = min(max(s_hit / trials, 0.5), 0.999) if trials > 0 else m.p_ret
         m = BeamModel(float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(sigma), float(lam), float(z_max),
                       float(p_ret))
@@ -423,10 +500,6 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     _trace(arrays, cand, geo, off, inc_cand, inc_d, True)
     if off[-1] >= 2**31:
         raise ValueError(f"{off[-1]} beam-cell pairs: more than the forward map's index holds")
-    cand_off, cand_beam, cand_d = _invert(off, inc_cand, inc_d, cj.size)
-    index = (off, inc_cand, inc_d, cand_off, cand_beam, cand_d)
-    most = max(int(np.diff(cand_off).max()) if cj.size else 0, 1)
-    buf = (np.empty((most, DEPTH)), np.empty(most), np.empty(most, dtype=np.int64))
     if l0 is None:
         share = min(max(start.sum() / max(observed.sum(), 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
@@ -440,20 +513,30 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
         dist = np.where(np.arange(DEPTH)[None, :] < cnt[:, None], rows[:, D0:D0 + DEPTH], np.inf)
         return fit_model(rays.z, rays.noret, dist, cnt, max_urange, res, start=BeamModel(z_max=max_urange))
 
+    fitted = model is None
+    if fitted:
+        model = fit(occ)
+    # a cell farther than this before a beam's reading adds a return at most exp(-SPLIT^2 / 2) of the hit
+    # Gaussian's peak: the sweeps' bound (it holds whatever sigma the refit finds, only its tightness changes)
+    split = float(max(SPLIT * model.sigma, res))
+    cand_off, cand_pass, cand_beam, cand_d = _invert(off, inc_cand, inc_d, cj.size, rays.z, rays.noret, split)
+    index = (off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d)
+    most = max(int(np.diff(cand_off).max()) if cj.size else 0, 1)
+    buf = (np.empty((most, DEPTH)), np.empty(most), np.empty(most, dtype=np.int64))
+
     def ascend(occ, mt):
         _along(off, inc_cand, inc_d, occ, rows, mt)
         objective, flips = [float(rows[:, LL].sum() + l0 * occ.sum())], []
         dirty = np.ones(occ.shape[0], dtype=np.bool_)
         for _ in range(max_sweeps):
-            n, g = _sweep(index, (occ, rows, dirty), float(l0), mt, buf)
+            n, g = _sweep(index, (occ, rows, dirty), float(l0), mt, buf, split)
             flips.append(int(n))
             objective.append(objective[-1] + float(g))
             if n == 0:
                 break
         return objective, flips
 
-    if model is None:
-        model = fit(occ)
+    if fitted:
         ascend(occ, model.as_tuple())
         model = fit(occ)
     mt = model.as_tuple()
