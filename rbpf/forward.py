@@ -19,7 +19,10 @@ higher objective, sweeps repeat until no cell changes. The objective never decre
 only moves its beams' returns away from their readings), so those cells and the cells the inverse map holds
 as occupied are the ones optimised; every other cell is free. Each beam keeps its candidate cells in order
 and its first occupied ones, so a flip costs the beams through that cell whose first occupied cells it
-changes.
+changes. A free cell's beams that pass it can each raise its change by at most a bound, so a sweep stops
+reading them once the cell cannot flip; and it evaluates a chunk of cells on all threads at once, then visits
+them in order, evaluating again only those that a flip in the chunk touched: the result is that of the
+sweep cell by cell.
 
 The map starts from the inverse-model map (its occupied cells). The mixture (weights, the hit Gaussian's
 standard deviation, the short readings' rate, ``p_ret``) is fitted to the log by expectation maximisation
@@ -34,6 +37,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+import numba
 from numba import njit, prange
 
 
@@ -43,6 +47,7 @@ MAX_SWEEPS = 50
 EM_PASSES = 10
 DEPTH = 3              # occupied cells a beam reaches: past the third it counts as absorbed
 TOL = 1e-9              # a flip must raise the objective by more than this
+CHUNK = 512             # cells a sweep evaluates at once on all threads before it visits them in order
 SPLIT = 7.0             # a cell more than this many hit sigmas before a beam's reading is one the beam passes
 
 
@@ -310,62 +315,116 @@ def _try(index, occ, rows, model, buf, c, p, new):
     return bll[q] - row[LL]
 
 
+@njit(cache=True, inline="always")
+def _evaluate(index, occ, rows, model, buf, c, l0, eps):
+    """The objective's change if cell c flips, its beams' new states in ``buf``; -inf where the bound shows
+    it cannot exceed TOL (a free cell's beams that end near it are read first, then those that pass it, each
+    of which can add at most ``eps``: as soon as the rest cannot lift the change above TOL it stops)."""
+    off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d = index
+    new = 1 - occ[c]
+    delta = l0 if new else -l0
+    for p in range(cand_off[c], cand_pass[c]):
+        delta += _try(index, occ, rows, model, buf, c, p, new)
+    rest = cand_off[c + 1] - cand_pass[c]
+    if new and delta + rest * eps <= TOL:
+        return -math.inf
+    for p in range(cand_pass[c], cand_off[c + 1]):
+        delta += _try(index, occ, rows, model, buf, c, p, new)
+        rest -= 1
+        if new and delta + rest * eps <= TOL:
+            return -math.inf
+    return delta
+
+
+@njit(cache=True, parallel=True)
+def _speculate(index, occ, rows, model, bufs, cells, n, l0, eps, out):
+    """``_evaluate`` of ``cells[:n]`` against the present state, split between the threads (each its own
+    buffers), nothing written but ``out``."""
+    threads = bufs[2].shape[0]
+    per = (n + threads - 1) // threads
+    for t in prange(threads):
+        buf = (bufs[0][t], bufs[1][t], bufs[2][t])
+        for k in range(t * per, min(n, (t + 1) * per)):
+            out[k] = _evaluate(index, occ, rows, model, buf, cells[k], l0, eps)
+
+
 @njit(cache=True)
-def _sweep(index, state, l0, model, buf, split):
+def _sweep(index, state, l0, model, bufs, split, chunk):
     """One coordinate-ascent sweep over the candidate cells in order: each takes the value with the higher
     objective, the beams through it evaluated with the cell flipped. ``index`` = (off, inc_cand, inc_d,
-    cand_off, cand_pass, cand_beam, cand_d), ``state`` = (occ, rows, dirty), ``buf`` = (distances,
-    log-likelihoods, counts) with room for the most beams through a cell. Only the cells marked ``dirty`` are
-    evaluated: a cell none of whose beams changed since it was last evaluated would not flip now either. A
-    free cell's beams that end near it are evaluated first, then those that pass it, each of which can add at
-    most ``_pass_bound``: as soon as the rest cannot lift the change above TOL the cell stays free without
-    reading them (the same decision). A
-    flip marks every candidate cell on the beams it changed. Returns (flips, gain)."""
+    cand_off, cand_pass, cand_beam, cand_d), ``state`` = (occ, rows, dirty, touched), ``bufs`` = per thread
+    (distances, log-likelihoods, counts) with room for the most beams through a cell. Only the cells marked
+    ``dirty`` are evaluated: a cell none of whose beams changed since it was last evaluated would not flip now
+    either. A flip marks every candidate cell on the beams it changed.
+    The cells are taken ``chunk`` at a time: their changes are evaluated on all threads against the state at
+    the chunk's start, then visited in order; a cell that no flip in the chunk has marked before its visit has
+    the same change now, so it stays where that is at most TOL; any other is evaluated again (and flips where
+    that change exceeds TOL). Returns (flips, gain)."""
     off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d = index
-    occ, rows, dirty = state
+    occ, rows, dirty, touched = state
+    buf = (bufs[0][0], bufs[1][0], bufs[2][0])
     bd, bll, bcnt = buf
     eps = _pass_bound(model, split)
     flips = 0
     gain = 0.0
-    for c in range(occ.shape[0]):
-        if not dirty[c]:
+    n_cells = occ.shape[0]
+    cells = np.empty(chunk, dtype=np.int64)
+    spec = np.empty(chunk)
+    for a in range(0, n_cells, chunk):
+        b_end = min(a + chunk, n_cells)
+        n = 0
+        for c in range(a, b_end):
+            if dirty[c]:
+                cells[n] = c
+                n += 1
+        if n == 0:
             continue
-        dirty[c] = False
-        new = 1 - occ[c]
-        delta = l0 if new else -l0
-        for p in range(cand_off[c], cand_pass[c]):
-            delta += _try(index, occ, rows, model, buf, c, p, new)
-        rest = cand_off[c + 1] - cand_pass[c]
-        stays = new and delta + rest * eps <= TOL
-        p = cand_pass[c]
-        while not stays and p < cand_off[c + 1]:
-            delta += _try(index, occ, rows, model, buf, c, p, new)
-            p += 1
-            rest -= 1
-            stays = new and delta + rest * eps <= TOL
-        if stays or delta <= TOL:
-            continue
-        occ[c] = new
-        flips += 1
-        gain += delta
-        for p in range(cand_off[c], cand_off[c + 1]):
-            q = p - cand_off[c]
-            if bcnt[q] >= 0:
-                b = cand_beam[p]
-                # the cells whose flip this beam's change can alter: up to its last counted occupied cell,
-                # before or after (past a third occupied cell a flip changes nothing)
-                reach = math.inf
-                if rows[b, CNT] == DEPTH and bcnt[q] == DEPTH:
-                    reach = max(rows[b, DEPTH - 1], bd[q, DEPTH - 1])
-                for r in range(bcnt[q]):
-                    rows[b, r] = bd[q, r]
-                rows[b, CNT] = bcnt[q]
-                rows[b, LL] = bll[q]
-                for k in range(off[b], off[b + 1]):
-                    if inc_d[k] > reach:
-                        break
-                    dirty[inc_cand[k]] = True
-        dirty[c] = False
+        _speculate(index, occ, rows, model, bufs, cells, n, l0, eps, spec)
+        touched[a:b_end] = False
+        k = 0
+        for c in range(a, b_end):
+            if not dirty[c]:
+                continue
+            dirty[c] = False
+            guessed = k < n and cells[k] == c
+            if guessed:
+                k += 1
+                if not touched[c] and spec[k - 1] <= TOL:
+                    continue
+            delta = _evaluate(index, occ, rows, model, buf, c, l0, eps)
+            if delta <= TOL:
+                continue
+            occ[c] = 1 - occ[c]
+            flips += 1
+            gain += delta
+            for p in range(cand_off[c], cand_off[c + 1]):
+                q = p - cand_off[c]
+                if bcnt[q] >= 0:
+                    b = cand_beam[p]
+                    # the cells whose flip this beam's change can alter: up to its last counted occupied cell,
+                    # before or after (past a third occupied cell a flip changes nothing)
+                    reach = math.inf
+                    if rows[b, CNT] == DEPTH and bcnt[q] == DEPTH:
+                        reach = max(rows[b, DEPTH - 1], bd[q, DEPTH - 1])
+                    for r in range(bcnt[q]):
+                        rows[b, r] = bd[q, r]
+                    rows[b, CNT] = bcnt[q]
+                    rows[b, LL] = bll[q]
+                    for kk in range(off[b], off[b + 1]):
+                        if inc_d[kk] > reach:
+                            break
+                        dirty[inc_cand[kk]] = True
+                        touched[inc_cand[kk]] = True
+                elif rows[cand_beam[p], CNT] == DEPTH:
+                    # c lies past the beam's third occupied cell: freeing one of those three now finds
+                    # another next occupied cell (an exact evaluation of them differs from the guess)
+                    b = cand_beam[p]
+                    for kk in range(off[b], off[b + 1]):
+                        if inc_d[kk] > rows[b, DEPTH - 1]:
+                            break
+                        if occ[inc_cand[kk]]:
+                            touched[inc_cand[kk]] = True
+            dirty[c] = False
     return flips, gain
 
 
@@ -522,14 +581,16 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     cand_off, cand_pass, cand_beam, cand_d = _invert(off, inc_cand, inc_d, cj.size, rays.z, rays.noret, split)
     index = (off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d)
     most = max(int(np.diff(cand_off).max()) if cj.size else 0, 1)
-    buf = (np.empty((most, DEPTH)), np.empty(most), np.empty(most, dtype=np.int64))
+    threads = numba.get_num_threads()
+    bufs = (np.empty((threads, most, DEPTH)), np.empty((threads, most)), np.empty((threads, most), dtype=np.int64))
 
     def ascend(occ, mt):
         _along(off, inc_cand, inc_d, occ, rows, mt)
         objective, flips = [float(rows[:, LL].sum() + l0 * occ.sum())], []
         dirty = np.ones(occ.shape[0], dtype=np.bool_)
+        touched = np.zeros(occ.shape[0], dtype=np.bool_)
         for _ in range(max_sweeps):
-            n, g = _sweep(index, (occ, rows, dirty), float(l0), mt, buf, split)
+            n, g = _sweep(index, (occ, rows, dirty, touched), float(l0), mt, bufs, split, CHUNK)
             flips.append(int(n))
             objective.append(objective[-1] + float(g))
             if n == 0:

@@ -67,7 +67,11 @@ def test_beam_loglik_matches_its_written_out_twin():
                     assert list(out[:n]) == want
 
 
-def test_coordinate_ascent_matches_the_brute_force_twin(sim_exact):
+@pytest.mark.parametrize("chunk", [F.CHUNK, 5, 100_000])
+def test_coordinate_ascent_matches_the_brute_force_twin(sim_exact, chunk, monkeypatch):
+    """Sweeps that guess a chunk of cells' changes at once (the default, five cells, every cell of the map)
+    end where the cell-by-cell twin does."""
+    monkeypatch.setattr(F, "CHUNK", chunk)
     prob, origin, rays = _small_case(sim_exact)
     model = F.BeamModel(0.8, 0.05, 0.05, 0.1, 0.03, 0.5, 12.0, 0.8)
     l0 = -2.0
