@@ -315,7 +315,7 @@ def _try(index, occ, rows, model, buf, c, p, new):
     return bll[q] - row[LL]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _evaluate(index, occ, rows, model, buf, c, l0, eps):
     """The objective's change if cell c flips, its beams' new states in ``buf``; -inf where the bound shows
     it cannot exceed TOL (a free cell's beams that end near it are read first, then those that pass it, each
@@ -323,16 +323,13 @@ def _evaluate(index, occ, rows, model, buf, c, l0, eps):
     off, inc_cand, inc_d, cand_off, cand_pass, cand_beam, cand_d = index
     new = 1 - occ[c]
     delta = l0 if new else -l0
-    for p in range(cand_off[c], cand_pass[c]):
-        delta += _try(index, occ, rows, model, buf, c, p, new)
-    rest = cand_off[c + 1] - cand_pass[c]
-    if new and delta + rest * eps <= TOL:
-        return -math.inf
-    for p in range(cand_pass[c], cand_off[c + 1]):
-        delta += _try(index, occ, rows, model, buf, c, p, new)
-        rest -= 1
-        if new and delta + rest * eps <= TOL:
+    first_pass, end = cand_pass[c], cand_off[c + 1]
+    for p in range(cand_off[c], end):
+        if new and p >= first_pass and delta + (end - p) * eps <= TOL:
             return -math.inf
+        delta += _try(index, occ, rows, model, buf, c, p, new)
+    if new and delta <= TOL:
+        return -math.inf
     return delta
 
 
