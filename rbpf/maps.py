@@ -58,14 +58,21 @@ def map_quality(prob: np.ndarray, occupied=OCCUPIED_THRESH, free=FREE_THRESH) ->
     }
 
 
-def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds"):
+def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds", canvas=None):
     """A small 8-bit picture of map k for viewers, straight from the tiles: (image, origin_xy, metres per pixel).
 
     The map's tile extent is cut into factor x factor blocks of cells (factor = the smallest that keeps the
     longer side within ``max_px``); a pixel shows the most occupied observed cell of its block in the
     map_server grey scale (255 (1 - p), at most 254), 205 where the block was never observed. Row 0 = lowest y.
-    Maps that keep no log-odds are shown by the counting model.
+    Maps that keep no log-odds are shown by the counting model. ``canvas`` = (i0, j0, size, f): a picture of
+    size x size pixels of f x f cells each from cell (i0, j0) instead of the map's own extent.
     """
+    if canvas is not None:
+        i0, j0, size, f = (int(v) for v in canvas)
+        out = np.empty((size, size), dtype=np.uint8)
+        _thumbnail(grids.view(k), grids.lo, (i0, j0, size * f, size * f, f), model == "counting" or not grids.log_odds,
+                   out)
+        return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
     ext = grids.extent_cells(k)
     if ext is None:
         return np.full((1, 1), 205, dtype=np.uint8), (0.0, 0.0), grids.resolution

@@ -5,16 +5,24 @@ viewer is on. :class:`RerunViz` logs, on the ``scan`` (sequence: scan index in t
 timestamps) timelines (Rerun's own ``log_time`` is turned off, so a recording is reproducible):
 
 ``world/map``               the best particle's map, an image placed in metres (the entity's Transform3D:
-                            translation = map origin, scale = metres per pixel), every ``map_every`` updates
+                            translation = its corner, scale = metres per pixel), every ``map_every`` updates;
+                            always ``map_px`` pixels square (a map that outgrows it is drawn with twice the
+                            cells a pixel), so that the viewer sees one image size per entity
+``world/final_map``         the final map at the last scan (``world/map`` is cleared then)
 ``world/particles``         every particle's pose, radius and colour by weight
-``world/best/path``         the best particle's path; ``world/best/pose`` its pose
-``world/odometry/path``     the raw odometry of the updates
-``world/scan``              the scan's end points at the best pose
+``world/best/path``         the best particle's path, every update; ``world/best/pose`` its pose, drawn
+                            above the particles in red
+``world/odometry/path``     the raw odometry of the updates, every update
+``world/scan``              the scan's end points at the best pose (radius in screen points)
 ``world/ancestry/splits``   where each particle's path leaves the best particle's path
-``particles/<r>/map|path``  the maps and paths of the top-k particles by weight (r = rank 0..k-1)
+``particles/<r>/map|path|pose``  the maps, paths and poses of the top-k particles by weight (r = rank
+                            0..k-1); the pose is labelled with the particle's number and weight
 ``stats/neff``, ``stats/resampled`` (a point at each resampling), ``stats/scan_match_score``,
 ``stats/weights`` (bar chart), ``stats/ancestors`` (distinct ancestors ``depth`` updates back),
-``stats/common_ancestor_age`` (updates since the most recent common ancestor of all particles)
+``stats/common_ancestor_age`` (updates back to the most recent common ancestor of all particles; the start
+pose, which all were given, where their paths share no update)
+
+A log whose clock is not Unix time (its stamps before 1980) gets ``time`` as seconds from its first update.
 
 Rerun's 2D views draw y downwards; ``world`` and each ``particles/<r>`` carry a static y flip so that maps
 appear as in map.png (x right, y up) while every entity below them is in metres, in the map frame.
@@ -28,6 +36,10 @@ import numpy as np
 
 TIMELINE_SCAN = "scan"
 TIMELINE_TIME = "time"
+UNIX_FROM = 315532800.0       # 1980-01-01: a log's clock that starts earlier is not a wall clock
+SERIES = {"stats/neff": ("Neff", [40, 120, 230]), "stats/scan_match_score": ("scan match score", [230, 120, 40]),
+          "stats/ancestors": ("distinct ancestors", [40, 170, 90]),
+          "stats/common_ancestor_age": ("updates back to the common ancestor", [200, 60, 160])}
 
 
 class NullViz:
@@ -97,15 +109,17 @@ def split_nodes(tree, leaves: np.ndarray, ref: int) -> np.ndarray:
 
 
 def common_ancestor_age(tree, leaves: np.ndarray) -> int:
-    """Generations back to the most recent common ancestor of all leaves (-1 when they have none)."""
+    """Generations back to the most recent common ancestor of all leaves (all at one depth). Where they
+    share no node, their common ancestor is the start pose they were all given: one generation before the
+    roots."""
     k = np.unique(np.asarray(leaves, dtype=np.int64))
     age = 0
     while k.size > 1:
         p = tree.parent[k]
-        if (p < 0).any():
-            return -1
-        k = np.unique(p)
         age += 1
+        if (p < 0).any():
+            return age
+        k = np.unique(p)
     return age
 
 
@@ -171,11 +185,18 @@ class RerunViz:
         self.odom = []
         self._blueprint_sent = False
         self._updates = 0
+        self._canvases = {}
+        self._t0 = None
 
     # -- helpers -----------------------------------------------------------------------------------------
     def _time(self, k, stamp):
         self.rec.set_time(TIMELINE_SCAN, sequence=int(k))
-        self.rec.set_time(TIMELINE_TIME, timestamp=float(stamp))
+        if self._t0 is None:
+            self._t0 = float(stamp)
+        if self._t0 >= UNIX_FROM:
+            self.rec.set_time(TIMELINE_TIME, timestamp=float(stamp))
+        else:
+            self.rec.set_time(TIMELINE_TIME, duration=float(stamp) - self._t0)
 
     def _static(self, n_top):
         rr = self.rr
@@ -183,7 +204,10 @@ class RerunViz:
         self.rec.log("world", flip, static=True)
         for r in range(n_top):
             self.rec.log(f"particles/{r}", flip, static=True)
-        self.rec.log("stats/resampled", rr.SeriesPoints(markers="circle", marker_sizes=4.0), static=True)
+        self.rec.log("stats/resampled", rr.SeriesPoints(markers="circle", marker_sizes=4.0, colors=[230, 40, 40],
+                                                        names="resampled"), static=True)
+        for path, (name, colour) in SERIES.items():
+            self.rec.log(path, rr.SeriesLines(colors=[colour], names=[name]), static=True)
         self.rec.send_blueprint(self.blueprint(n_top))
         self._blueprint_sent = True
 
@@ -213,11 +237,30 @@ class RerunViz:
         self.rec.log(path, rr.EncodedImage(contents=png, media_type="image/png", draw_order=-10.0),
                      rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[s, s, 1.0]))
 
+    def _canvas(self, path, ext):
+        """(i0, j0, size, f) of the picture logged at ``path``: size x size pixels of f x f cells from cell
+        (i0, j0). It stays while the map's cells ``ext`` fit; a map that outgrows it gets f doubled (until it
+        fits) and the canvas centred on it, the picture the same size."""
+        size = self.map_px
+        i0, j0, i1, j1 = (int(v) for v in ext)
+        c = self._canvases.get(path)
+        if c is not None and c[0] <= i0 and c[1] <= j0 and i1 <= c[0] + size * c[3] and j1 <= c[1] + size * c[3]:
+            return c
+        f = c[3] if c is not None else 1
+        while max(i1 - i0, j1 - j0) > size * f:
+            f *= 2
+        c = ((i0 + i1) // 2 - size * f // 2, (j0 + j1) // 2 - size * f // 2, size, f)
+        self._canvases[path] = c
+        return c
+
     def _log_thumb(self, path, grids, k, model):
         from rbpf.maps import thumbnail
         from rbpf.outputs import _png_bytes
 
-        img, origin, s = thumbnail(grids, k, self.map_px, model)
+        ext = grids.extent_cells(k)
+        if ext is None:
+            return
+        img, origin, s = thumbnail(grids, k, self.map_px, model, canvas=self._canvas(path, ext))
         self.rec.log(path, self.rr.EncodedImage(contents=_png_bytes(img, level=1), media_type="image/png",
                                                 draw_order=-10.0),
                      self.rr.Transform3D(translation=[float(origin[0]), float(origin[1]), 0.0], scale=[s, s, 1.0]))
@@ -240,17 +283,20 @@ class RerunViz:
         best = pf.best()
         poses = pf.poses
         radii = 0.03 + 0.25 * np.sqrt(w / max(w.max(), 1e-300))
-        self.rec.log("world/particles", rr.Points2D(poses[:, :2], radii=radii, colors=weight_colours(w)))
-        self.rec.log("world/best/pose", rr.Points2D(poses[best:best + 1, :2], radii=0.12, colors=[255, 60, 60]),
+        self.rec.log("world/particles", rr.Points2D(poses[:, :2], radii=radii, colors=weight_colours(w),
+                                                    draw_order=20.0))
+        self.rec.log("world/best/pose", rr.Points2D(poses[best:best + 1, :2], radii=0.12, colors=[255, 40, 40],
+                                                    draw_order=40.0),
                      rr.Arrows2D(origins=poses[best:best + 1, :2],
                                  vectors=[[0.6 * math.cos(poses[best, 2]), 0.6 * math.sin(poses[best, 2])]],
-                                 colors=[255, 60, 60]))
+                                 colors=[255, 40, 40], draw_order=40.0))
         self.odom.append(np.array(scan.odom[:2], dtype=np.float64))
         _, ex, ey, hit = beam_ends(poses[best:best + 1], np.asarray(scan.laser_pose, dtype=np.float64),
                                    scan.ranges, scan.angles, pf.model.max_range, pf.model.max_urange)[1:]
         pts = np.stack([ex[0][hit], ey[0][hit]], axis=1)
         pts = pts[np.isfinite(pts).all(axis=1)]
-        self.rec.log("world/scan", rr.Points2D(pts, radii=0.03, colors=[230, 60, 200]))
+        self.rec.log("world/scan", rr.Points2D(pts, radii=rr.Radius.ui_points(2.0), colors=[230, 60, 200],
+                                               draw_order=30.0))
         self.rec.log("stats/neff", rr.Scalars(float(info["neff"])))
         if info.get("resampled"):
             self.rec.log("stats/resampled", rr.Scalars(float(info["neff"])))
@@ -259,12 +305,12 @@ class RerunViz:
         self.rec.log("stats/weights", rr.BarChart(w))
         if "ancestors" in info:
             self.rec.log("stats/ancestors", rr.Scalars(float(info["ancestors"])))
+        self.rec.log("world/best/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[best])],
+                                                        colors=[255, 40, 40], radii=0.03, draw_order=35.0))
+        self.rec.log("world/odometry/path", rr.LineStrips2D([np.array(self.odom)], colors=[120, 120, 120],
+                                                            radii=0.03, draw_order=10.0))
         if self._updates % self.map_every == 1 or self.map_every == 1:
             self.rec.log("stats/common_ancestor_age", rr.Scalars(float(common_ancestor_age(pf.tree, pf.nodes))))
-            self.rec.log("world/best/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[best])],
-                                                            colors=[255, 60, 60], radii=0.03))
-            self.rec.log("world/odometry/path", rr.LineStrips2D([np.array(self.odom)], colors=[120, 120, 120],
-                                                                radii=0.03))
             sp = split_nodes(pf.tree, pf.nodes, pf.nodes[best])
             self.rec.log("world/ancestry/splits", rr.Points2D(pf.tree.pose[sp, :2], radii=0.1,
                                                               colors=[60, 200, 255]))
@@ -274,6 +320,9 @@ class RerunViz:
                 self._log_thumb(f"particles/{r}/map", pf.grids, int(i), "logodds")
                 self.rec.log(f"particles/{r}/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[i])],
                                                                     colors=[255, 160, 40], radii=0.03))
+                self.rec.log(f"particles/{r}/pose", rr.Points2D(
+                    poses[i:i + 1, :2], radii=rr.Radius.ui_points(5.0), colors=[255, 160, 40], draw_order=40.0,
+                    labels=[f"particle {int(i)}, weight {w[i]:.3f}"], show_labels=True))
                 self.rec.log(f"particles/{r}/info", rr.TextDocument(
                     f"rank {r}: particle {int(i)}, weight {w[i]:.4f}, accumulated log weight {pf.acc[i]:.2f}"))
 
@@ -285,12 +334,13 @@ class RerunViz:
         self._time(scan_index, stamp)
         best = pf.best()
         self.rec.log("world/best/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[best])],
-                                                        colors=[255, 60, 60], radii=0.03))
+                                                        colors=[255, 40, 40], radii=0.03, draw_order=35.0))
         if self.odom:
             self.rec.log("world/odometry/path", rr.LineStrips2D([np.array(self.odom)], colors=[120, 120, 120],
-                                                                radii=0.03))
+                                                                radii=0.03, draw_order=10.0))
         if prob is not None:
-            self._log_map("world/map", prob, origin, resolution)
+            self.rec.log("world/map", rr.Clear(recursive=False))
+            self._log_map("world/final_map", prob, origin, resolution)
 
     def close(self) -> None:
         _close(self.rec, self.spawn)

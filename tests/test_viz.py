@@ -42,8 +42,10 @@ def test_timelines_are_the_logs(recorded, sim_drift):
     scans = [r["scan"] for r in rows]
     assert scans == sorted(set(scans))
     stamps = [s.stamp for s in open_log(sim_drift / "sim.clf")]
+    assert stamps[0] < 1e6                              # the simulator's clock is not Unix time:
+    t0 = stamps[rows[0]["scan"]]                         # seconds from the first update
     for r in rows:
-        assert abs(r["time"].timestamp() - stamps[r["scan"]]) < 1e-5
+        assert abs(r["time"].total_seconds() - (stamps[r["scan"]] - t0)) < 1e-5
 
 
 def test_one_pose_per_particle_sized_by_weight(recorded):
@@ -62,7 +64,7 @@ def test_one_pose_per_particle_sized_by_weight(recorded):
 def test_map_image_size_placement_and_pixels(recorded):
     out, ents, _, _ = recorded
     prob, origin, res = read_map(out / "with" / "map.yaml")
-    last = ents["/world/map"][-1]          # the final map, re-integrated along the best path
+    last = ents["/world/final_map"][-1]          # the final map, re-integrated along the best path
     assert last["EncodedImage:media_type"] == ["image/png"]
     img = decode_png(bytes(last["EncodedImage:blob"][0]))
     factor = math.ceil(max(prob.shape) / PX)
@@ -78,11 +80,31 @@ def test_map_image_size_placement_and_pixels(recorded):
 def test_maps_logged_at_the_interval(recorded):
     _, ents, m, _ = recorded
     expect = len(range(1, m["updates"] + 1, EVERY))
-    assert len(ents["/world/map"]) == expect + 1          # + the final map
+    images = [r for r in ents["/world/map"] if "EncodedImage:blob" in r]
+    assert len(images) == expect and len(ents["/world/map"]) == expect + 1      # + the clear at the end
+    assert len(ents["/world/final_map"]) == 1
     for r in range(TOP):
         assert len(ents[f"/particles/{r}/map"]) == expect
         assert len(ents[f"/particles/{r}/path"]) == expect
+        assert len(ents[f"/particles/{r}/pose"]) == expect
     assert f"/particles/{TOP}/map" not in ents
+
+
+def test_map_pictures_keep_one_size_and_cover_the_map(recorded):
+    """The viewer takes one image size per entity: every picture PX square, the metres per pixel doubled when
+    the map outgrows it; each picture covers its particle's map."""
+    _, ents, _, _ = recorded
+    for path in ["/world/map"] + [f"/particles/{r}/map" for r in range(TOP)]:
+        rows = [r for r in ents[path] if "EncodedImage:blob" in r]
+        scales = []
+        for row in rows:
+            img = decode_png(bytes(row["EncodedImage:blob"][0]))
+            assert img.shape == (PX, PX)
+            s = row["Transform3D:scale"][0][0]
+            scales.append(s)
+            assert (img < 205).any()                    # walls seen, in the picture
+        ratios = np.array(scales[1:]) / np.array(scales[:-1])
+        assert np.all(np.isclose(ratios, 1.0) | np.isclose(ratios, np.round(ratios)) & (ratios >= 2))
 
 
 def test_top_k_ranked_by_weight(recorded):
@@ -95,15 +117,46 @@ def test_top_k_ranked_by_weight(recorded):
 
 def test_stats(recorded):
     _, ents, m, _ = recorded
-    neff = [r["Scalars:scalars"][0] for r in ents["/stats/neff"]]
+    neff = [r["Scalars:scalars"][0] for r in ents["/stats/neff"] if not r["static"]]
     assert len(neff) == m["updates"] and all(1 - 1e-9 <= v <= N + 1e-9 for v in neff)
     assert sum(not r["static"] for r in ents["/stats/resampled"]) == m["resamplings"]
-    anc = [r["Scalars:scalars"][0] for r in ents["/stats/ancestors"]]
+    anc = [r["Scalars:scalars"][0] for r in ents["/stats/ancestors"] if not r["static"]]
     assert all(1 <= a <= N for a in anc)
-    assert len(ents["/stats/scan_match_score"]) == m["updates"]
+    assert sum(not r["static"] for r in ents["/stats/scan_match_score"]) == m["updates"]
     best = ents["/world/best/path"][-1]["LineStrips2D:strips"][0]
     assert len(best) == m["updates"]
     assert len(ents["/world/scan"]) == m["updates"]
+    assert ents["/world/scan"][0]["Points2D:radii"][0] < 0          # screen points: seen at any zoom
+    age = [r["Scalars:scalars"][0] for r in ents["/stats/common_ancestor_age"] if not r["static"]]
+    assert all(a >= 1 for a in age) and max(age) > 1
+    names = {p: ents[p][0]["SeriesLines:names"][0] for p in ("/stats/neff", "/stats/ancestors",
+                                                               "/stats/common_ancestor_age")}
+    colours = {p: ents[p][0]["SeriesLines:colors"][0] for p in names}
+    assert len(set(names.values())) == 3 and len(set(colours.values())) == 3
+
+
+def test_best_path_ends_at_the_best_pose_every_update(recorded):
+    _, ents, m, _ = recorded
+    paths = [r for r in ents["/world/best/path"]]
+    poses = ents["/world/best/pose"]
+    assert len(paths) == m["updates"] + 1 and len(poses) == m["updates"]      # + the final one
+    for path, pose in zip(paths, poses):
+        assert path["scan"] == pose["scan"]
+        np.testing.assert_allclose(path["LineStrips2D:strips"][0][-1], pose["Points2D:positions"][0], atol=1e-5)
+    # the best pose drawn above the particles, the scan and the path
+    assert poses[0]["Points2D:draw_order"][0] > ents["/world/particles"][0]["Points2D:draw_order"][0]
+    assert len(ents["/world/odometry/path"]) == m["updates"] + 1
+
+
+def test_rank_views_name_their_particle_and_weight(recorded):
+    _, ents, _, _ = recorded
+    for r in range(TOP):
+        for pose, info in zip(ents[f"/particles/{r}/pose"], ents[f"/particles/{r}/info"]):
+            label = pose["Points2D:labels"][0]
+            i = int(info["TextDocument:text"][0].split("particle ")[1].split(",")[0])
+            w = float(info["TextDocument:text"][0].split("weight ")[1].split(",")[0])
+            assert label.startswith(f"particle {i}, weight ") and pose["Points2D:show_labels"][0]
+            assert abs(float(label.split("weight ")[1]) - w) <= 6e-4          # 3 decimals against 4
 
 
 def test_blueprint_is_saved(recorded):
@@ -138,6 +191,10 @@ def test_ancestry_split_points():
     assert common_ancestor_age(t, g2) == 2
     assert common_ancestor_age(t, g2[:2]) == 1
     assert common_ancestor_age(t, g2[:1]) == 0
+    # two roots (each particle's first update its own node): the start pose is their common ancestor
+    r2 = t.extend(np.array([-1, -1]), np.zeros((2, 3)), 0)
+    c2 = t.extend(r2, np.ones((2, 3)), 1)
+    assert common_ancestor_age(t, c2) == 2 and common_ancestor_age(t, r2) == 1
     assert root[0] == 0 and list(g1) == [1, 2, 3]
 
 
@@ -177,15 +234,29 @@ def test_thumbnail_against_dense_map(sim_drift):
                     if block.size:
                         ref[a, b] = min(254, max(0, np.rint(255 * (1 - block.max()))))
             assert np.array_equal(img, ref), (model, px)
+        # a fixed canvas (as the viewer gets): 30 x 30 pixels of 3 x 3 cells from a corner off the map
+        ci, cj, size, f = i0 - 7, j0 - 4, 30, 3
+        img, origin, scale = thumbnail(grids, 0, 30, model, canvas=(ci, cj, size, f))
+        assert img.shape == (30, 30) and scale == pytest.approx(0.15)
+        assert origin == pytest.approx((ci * 0.05, cj * 0.05))
+        vis = grids.window(0, ci, cj, size * f, size * f, VISITS).astype(np.float64)
+        if model == "counting":
+            p = grids.window(0, ci, cj, size * f, size * f, HITS) / np.where(vis > 0, vis, 1)
+        else:
+            p = 1 - 1 / (1 + np.exp(grids.window(0, ci, cj, size * f, size * f, LO).astype(np.float64)))
+        p[vis <= 0] = np.nan
+        for a in range(size):
+            for b in range(size):
+                block = p[a * f:(a + 1) * f, b * f:(b + 1) * f]
+                block = block[np.isfinite(block)]
+                want = min(254, max(0, np.rint(255 * (1 - block.max())))) if block.size else 205
+                assert img[a, b] == want, (model, a, b)
 
 
-def test_in_run_maps_are_placed_at_the_tile_extent(recorded):
+def test_in_run_maps_are_placed_on_cell_corners(recorded):
     _, ents, _, _ = recorded
-    for row in ents["/world/map"][:-1] + ents["/particles/0/map"]:
-        img = decode_png(bytes(row["EncodedImage:blob"][0]))
+    for row in [r for r in ents["/world/map"] if "EncodedImage:blob" in r] + ents["/particles/0/map"]:
         s = row["Transform3D:scale"][0][0]
-        assert max(img.shape) <= PX
         t = row["Transform3D:translation"][0]
-        # the origin sits on a tile corner (32 cells of 5 cm)
-        assert abs(t[0] / 1.6 - round(t[0] / 1.6)) < 1e-4 and abs(t[1] / 1.6 - round(t[1] / 1.6)) < 1e-4
-        assert s >= 0.05 - 1e-9
+        assert abs(t[0] / 0.05 - round(t[0] / 0.05)) < 1e-3 and abs(t[1] / 0.05 - round(t[1] / 0.05)) < 1e-3
+        assert s >= 0.05 - 1e-9 and abs(s / 0.05 - round(s / 0.05)) < 1e-6
