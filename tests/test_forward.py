@@ -3,7 +3,6 @@ objective never falling, the EM fit, and maps of simulated worlds whose thin wal
 
 import dataclasses
 import json
-import math
 
 import numpy as np
 import pytest
@@ -11,6 +10,8 @@ import pytest
 from helpers import precision_recall
 from rbpf.cli import main
 from rbpf import forward as F
+from rbpf import forwardmodel as FM
+from rbpf.forwardsweep import _flipped
 from reference import beam_loglik_ref, forward_map_ref
 
 
@@ -51,15 +52,15 @@ def test_beam_loglik_matches_its_written_out_twin():
         for pattern in range(32):
             occ = np.array([(pattern >> k) & 1 for k in range(5)], dtype=np.uint8)
             along = [float(d[k]) for k in range(5) if occ[k]][:F.DEPTH]
-            row = np.zeros(F.ROW)
+            row = np.zeros(FM.ROW)
             row[:len(along)] = along
-            row[F.CNT] = len(along)
+            row[FM.CNT] = len(along)
             got = F._loglik_at(row, len(along), z, noret, m.as_tuple())
             assert got == pytest.approx(beam_loglik_ref(z, noret, along, m.as_tuple()), rel=1e-9, abs=1e-12)
             for k in range(5):
                 flipped = occ.copy()
                 flipped[k] ^= 1
-                n = F._flipped(off, cells, d, occ, 0, float(d[k]), int(flipped[k]), row, out)
+                n = _flipped(off, cells, d, occ, 0, float(d[k]), int(flipped[k]), row, out)
                 want = [float(d[kk]) for kk in range(5) if flipped[kk]][:F.DEPTH]
                 if n < 0:
                     assert want == along                    # the flip changed none of the first cells
