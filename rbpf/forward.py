@@ -213,18 +213,12 @@ class ForwardMap(NamedTuple):
     incidences: int
 
 
-def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=None, l0=None,
-                max_sweeps=MAX_SWEEPS) -> ForwardMap:
-    """The MAP map over the cells of ``prob`` (the inverse map: probabilities, NaN unobserved, row 0 = lowest
-    y, cell (0, 0) at ``origin``), started from its cells above ``occupied``. Where ``model`` is not given it is
-    fitted to the start, the map optimised, the model fitted again to that map and the map optimised once more
-    (the start's thick walls would otherwise set the return probability); ``l0`` from the start's share of
-    occupied cells where not given."""
-    h, w = prob.shape
+def _candidates(start, origin, res, rays: Rays):
+    """The candidate cells (within BAND cells of a hit's end cell, or occupied in ``start``) in row order, as
+    rows and columns, and every beam's candidate cells in order along it: (cj, ci, off, inc_cand, inc_d)."""
+    h, w = start.shape
     i0 = int(round(origin[0] / res))
     j0 = int(round(origin[1] / res))
-    observed = np.isfinite(prob)
-    start = observed & (np.nan_to_num(prob, nan=0.0) > occupied)
     hit = ~rays.noret
     ex = rays.ox[hit] + rays.z[hit] * rays.dx[hit]
     ey = rays.oy[hit] + rays.z[hit] * rays.dy[hit]
@@ -234,18 +228,32 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     cand = np.full((h, w), -1, dtype=np.int32)
     cj, ci = np.nonzero(band)
     cand[cj, ci] = np.arange(cj.size, dtype=np.int32)
-    occ = start[cj, ci].astype(np.uint8)
     geo = (float(i0), float(j0), float(res), float((BAND + 1) * res))
     arrays = (rays.ox, rays.oy, rays.dx, rays.dy, rays.z, rays.noret)
-    nb = rays.ox.shape[0]
-    off = np.zeros(nb + 1, dtype=np.int64)
+    off = np.zeros(rays.ox.shape[0] + 1, dtype=np.int64)
     _trace(arrays, cand, geo, off, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.float32), False)
     off = np.cumsum(off)
+    if off[-1] >= 2**31:
+        raise ValueError(f"{off[-1]} beam-cell pairs: more than the forward map's index holds")
     inc_cand = np.empty(off[-1], dtype=np.int32)
     inc_d = np.empty(off[-1], dtype=np.float32)
     _trace(arrays, cand, geo, off, inc_cand, inc_d, True)
-    if off[-1] >= 2**31:
-        raise ValueError(f"{off[-1]} beam-cell pairs: more than the forward map's index holds")
+    return cj, ci, off, inc_cand, inc_d
+
+
+def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=None, l0=None,
+                max_sweeps=MAX_SWEEPS) -> ForwardMap:
+    """The MAP map over the cells of ``prob`` (the inverse map: probabilities, NaN unobserved, row 0 = lowest
+    y, cell (0, 0) at ``origin``), started from its cells above ``occupied``. Where ``model`` is not given it is
+    fitted to the start, the map optimised, the model fitted again to that map and the map optimised once more
+    (the start's thick walls would otherwise set the return probability); ``l0`` from the start's share of
+    occupied cells where not given."""
+    h, w = prob.shape
+    observed = np.isfinite(prob)
+    start = observed & (np.nan_to_num(prob, nan=0.0) > occupied)
+    cj, ci, off, inc_cand, inc_d = _candidates(start, origin, res, rays)
+    occ = start[cj, ci].astype(np.uint8)
+    nb = rays.ox.shape[0]
     if l0 is None:
         share = min(max(start.sum() / max(observed.sum(), 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
