@@ -16,7 +16,8 @@ timestamps) timelines (Rerun's own ``log_time`` is turned off, so a recording is
 ``world/scan``              the scan's end points at the best pose (radius in screen points)
 ``world/ancestry/splits``   where each particle's path leaves the best particle's path
 ``particles/<r>/map|path|pose``  the maps, paths and poses of the top-k particles by weight (r = rank
-                            0..k-1); the pose is labelled with the particle's number and weight
+                            0..k-1); ``particles/<r>/title`` a label with the particle's number and weight
+                            at the top of its picture
 ``stats/neff``, ``stats/resampled`` (a point at each resampling), ``stats/scan_match_score``,
 ``stats/weights`` (bar chart), ``stats/ancestors`` (distinct ancestors ``depth`` updates back),
 ``stats/common_ancestor_age`` (updates back to the most recent common ancestor of all particles; the start
@@ -253,6 +254,17 @@ class RerunViz:
         self._canvases[path] = c
         return c
 
+    def _title(self, path, text, resolution):
+        """A label at the top middle of the picture at ``path``/map (so that no view edge cuts it)."""
+        c = self._canvases.get(f"{path}/map")
+        if c is None:
+            return
+        i0, j0, size, f = c
+        side = size * f * resolution
+        at = [[(i0 + 0.5 * size * f) * resolution, j0 * resolution + 0.94 * side]]
+        self.rec.log(f"{path}/title", self.rr.Points2D(at, radii=self.rr.Radius.ui_points(0.5), colors=[60, 60, 60],
+                                                       labels=[text], show_labels=True, draw_order=50.0))
+
     def _log_thumb(self, path, grids, k, model):
         from rbpf.maps import thumbnail
         from rbpf.outputs import _png_bytes
@@ -321,8 +333,8 @@ class RerunViz:
                 self.rec.log(f"particles/{r}/path", rr.LineStrips2D([self._path(pf.tree, pf.nodes[i])],
                                                                     colors=[255, 160, 40], radii=0.03))
                 self.rec.log(f"particles/{r}/pose", rr.Points2D(
-                    poses[i:i + 1, :2], radii=rr.Radius.ui_points(5.0), colors=[255, 160, 40], draw_order=40.0,
-                    labels=[f"particle {int(i)}, weight {w[i]:.3f}"], show_labels=True))
+                    poses[i:i + 1, :2], radii=rr.Radius.ui_points(5.0), colors=[255, 160, 40], draw_order=40.0))
+                self._title(f"particles/{r}", f"particle {int(i)}, weight {w[i]:.3f}", pf.grids.resolution)
                 self.rec.log(f"particles/{r}/info", rr.TextDocument(
                     f"rank {r}: particle {int(i)}, weight {w[i]:.4f}, accumulated log weight {pf.acc[i]:.2f}"))
 

@@ -151,8 +151,14 @@ def test_best_path_ends_at_the_best_pose_every_update(recorded):
 def test_rank_views_name_their_particle_and_weight(recorded):
     _, ents, _, _ = recorded
     for r in range(TOP):
-        for pose, info in zip(ents[f"/particles/{r}/pose"], ents[f"/particles/{r}/info"]):
-            label = pose["Points2D:labels"][0]
+        for pose, title, info in zip(ents[f"/particles/{r}/pose"], ents[f"/particles/{r}/title"],
+                                     ents[f"/particles/{r}/info"]):
+            assert pose["scan"] == title["scan"] == info["scan"]
+            label, pose = title["Points2D:labels"][0], title
+            pic = next(m for m in ents[f"/particles/{r}/map"] if m["scan"] == title["scan"])
+            (x0, y0, _), side = pic["Transform3D:translation"][0], pic["Transform3D:scale"][0][0] * PX
+            x, y = title["Points2D:positions"][0]
+            assert x0 < x < x0 + side and y0 + 0.5 * side < y < y0 + side       # inside, near the top
             i = int(info["TextDocument:text"][0].split("particle ")[1].split(",")[0])
             w = float(info["TextDocument:text"][0].split("weight ")[1].split(",")[0])
             assert label.startswith(f"particle {i}, weight ") and pose["Points2D:show_labels"][0]
