@@ -139,6 +139,12 @@ def _trace(rays, cand, geo, off, inc_cand, inc_d, fill):
             off[b + 1] = k
 
 
+@njit(cache=True, inline="always")
+def _ends_near(inc_d, z, noret, b, k, split):
+    """Whether beam b's reading lies within ``split`` m past its k-th candidate cell (else the beam passes it)."""
+    return not noret[b] and inc_d[k] >= z[b] - split
+
+
 @njit(cache=True)
 def _invert(off, inc_cand, inc_d, n_cand, z, noret, split):
     """The incidences by candidate cell: cand_off (n_cand + 1), and for each the beam and the cell's distance
@@ -151,7 +157,7 @@ def _invert(off, inc_cand, inc_d, n_cand, z, noret, split):
         for k in range(off[b], off[b + 1]):
             c = inc_cand[k]
             cnt[c + 1] += 1
-            if not noret[b] and inc_d[k] >= z[b] - split:
+            if _ends_near(inc_d, z, noret, b, k, split):
                 ends[c] += 1
     cand_off = np.cumsum(cnt)
     cand_pass = cand_off[:-1] + ends
@@ -162,7 +168,7 @@ def _invert(off, inc_cand, inc_d, n_cand, z, noret, split):
     for b in range(off.shape[0] - 1):
         for k in range(off[b], off[b + 1]):
             c = inc_cand[k]
-            if not noret[b] and inc_d[k] >= z[b] - split:
+            if _ends_near(inc_d, z, noret, b, k, split):
                 q = at_end[c]
                 at_end[c] += 1
             else:

@@ -69,16 +69,14 @@ def thumbnail(grids: GridSet, k: int, max_px: int, model: str = "logodds", canva
     """
     if canvas is not None:
         i0, j0, size, f = (int(v) for v in canvas)
-        out = np.empty((size, size), dtype=np.uint8)
-        _thumbnail(grids.view(k), grids.lo, (i0, j0, size * f, size * f, f), model == "counting" or not grids.log_odds,
-                   out)
-        return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
-    ext = grids.extent_cells(k)
-    if ext is None:
-        return np.full((1, 1), 205, dtype=np.uint8), (0.0, 0.0), grids.resolution
-    i0, j0, i1, j1 = (int(v) for v in ext)
-    w, h = i1 - i0, j1 - j0
-    f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
+        w = h = size * f
+    else:
+        ext = grids.extent_cells(k)
+        if ext is None:
+            return np.full((1, 1), 205, dtype=np.uint8), (0.0, 0.0), grids.resolution
+        i0, j0, i1, j1 = (int(v) for v in ext)
+        w, h = i1 - i0, j1 - j0
+        f = max(1, -(-max(w, h) // max_px)) if max_px > 0 else 1
     out = np.empty((-(-h // f), -(-w // f)), dtype=np.uint8)
     _thumbnail(grids.view(k), grids.lo, (i0, j0, w, h, f), model == "counting" or not grids.log_odds, out)
     return out, (i0 * grids.resolution, j0 * grids.resolution), grids.resolution * f
