@@ -24,6 +24,8 @@ except ModuleNotFoundError:  # pragma: no cover - 3.10
 ODOMETRY_SOURCES = ("wheel", "kiss-icp", "fused", "none")
 # the final map: the inverse sensor model's log-odds, or the MAP map of a forward (beam) model (rbpf.forward)
 MAP_MODELS = ("inverse", "forward")
+# loop closure: while filtering and on the best path before the final map, only before the final map, never
+LOOP_CLOSURES = ("online", "end", "off")
 
 # the groups of rbpf run --help
 FILTER, MOTION, MATCHING, PROPOSAL = "filter", "motion", "scan matching", "proposal and resampling"
@@ -31,9 +33,10 @@ MAP, INPUT, ODOMETRY, OUTPUT = "map", "input", "odometry", "output"
 GROUPS = (FILTER, MOTION, MATCHING, PROPOSAL, MAP, INPUT, ODOMETRY, OUTPUT)
 
 
-def _p(default, group: str, help: str):
-    """A parameter: its default, its group in ``rbpf run --help`` and its one-line meaning (unit, default)."""
-    return field(default=default, metadata={"group": group, "help": help})
+def _p(default, group: str, help: str, **more):
+    """A parameter: its default, its group in ``rbpf run --help`` and its one-line meaning (unit, default);
+    ``from_bool=(if_true, if_false)``: a choice that also reads true / false."""
+    return field(default=default, metadata={"group": group, "help": help, **more})
 
 
 @dataclass(frozen=True)
@@ -86,9 +89,9 @@ class Config:
                         "bags: 'x,y,theta' of the laser in baseFrame where /tf_static lacks it (m, m, rad)")
     # ---- after the filter
     refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
-    loopClosure: bool = _p(True, OUTPUT, 'close loops on the best path with a pose graph before the final map')
-    loopClosureOnline: bool = _p(True, FILTER, 'with loopClosure: close loops while filtering too; the particles '
-                                 'take the corrected path when a closure moves it')
+    loopClosure: str = _p("online", OUTPUT, "'online' (while filtering: the particles take the corrected path; and "
+                          "on the best path before the final map), 'end' (only before the final map) or 'off'",
+                          from_bool=("online", "off"))
 
     # ---- fixed choices: named here, not keys. Each was a switch or a tuning that the measurements across the
     # logs and the simulator's worlds left at one value (docs/design.md says why, one paragraph each) ----------
@@ -162,6 +165,8 @@ class Config:
             ("resampleThreshold", 0 <= self.resampleThreshold <= 1, "must be in [0, 1]"),
             ("odometry", self.odometry in ODOMETRY_SOURCES, "must be " + ", ".join(f"'{x}'" for x in ODOMETRY_SOURCES)),
             ("mapModel", self.mapModel in MAP_MODELS, "must be " + ", ".join(f"'{x}'" for x in MAP_MODELS)),
+            ("loopClosure", self.loopClosure in LOOP_CLOSURES,
+             "must be " + ", ".join(f"'{x}'" for x in LOOP_CLOSURES)),
         ]
         if self.laserPose:
             try:
@@ -235,6 +240,16 @@ class Config:
                 "needs_odometry": self.uses_wheels}
 
     @property
+    def closes_loops(self) -> bool:
+        """Whether loops are closed on the best path before the final map."""
+        return self.loopClosure != "off"
+
+    @property
+    def closes_loops_online(self) -> bool:
+        """Whether loops are closed while filtering too."""
+        return self.loopClosure == "online"
+
+    @property
     def uses_wheels(self) -> bool:
         """Whether the filter's motion input is the log's wheel odometry (alone or seeding kiss-icp)."""
         return self.odometry in ("wheel", "fused")
@@ -279,6 +294,9 @@ def _coerce(f, v, source):
                     return None
                 raise ValueError
             return float(v)
+        pair = f.metadata.get("from_bool")
+        if pair and (isinstance(v, bool) or str(v).lower() in ("true", "false")):
+            return pair[0] if str(v).lower() == "true" else pair[1]
         return str(v)
     except (TypeError, ValueError):
         raise ConfigError(f"{source}: {f.name} = {v!r} is not a valid {t.split(' ')[0]}") from None

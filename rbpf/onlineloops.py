@@ -1,4 +1,4 @@
-"""Loop closure while the filter runs (``loopClosureOnline``): the back end of :mod:`rbpf.loops` following
+"""Loop closure while the filter runs (``loopClosure = "online"``): the back end of :mod:`rbpf.loops` following
 the best particle's path as it grows, and the filter taking its poses when a closure moves them.
 
 On a loop of several hundred metres no particle may hold the true hypothesis when the robot comes back:

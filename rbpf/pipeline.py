@@ -181,7 +181,7 @@ class RunJob:
         stamps, odom = [], []
         cache = ScanCache()
         online = None
-        if cfg.loopClosure and cfg.loopClosureOnline:
+        if cfg.closes_loops_online:
             from rbpf.onlineloops import FilterLoops
 
             online = FilterLoops(cfg, cache.items)
@@ -281,7 +281,7 @@ class RunJob:
             st, upd_scans, upd_poses = self.previous.join(st, upd_scans, upd_poses, cfg, self.skip_bad_lines)
         traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
         write_trajectory(self.out_dir, st["stamps"], traj)
-        if cfg.loopClosure or cfg.refineScans:
+        if cfg.closes_loops or cfg.refineScans:
             # the filter's own poses (the best path, scans between updates composed with odometry) stay in
             # trajectory.online.txt; the rest builds on them
             write_trajectory(self.out_dir, st["stamps"], traj, name="trajectory.online")
@@ -294,7 +294,7 @@ class RunJob:
             return kept[0]
 
         loops_info = None
-        if cfg.loopClosure:
+        if cfg.closes_loops:
             from rbpf.loops import close_loops
 
             t0 = time.perf_counter()

@@ -2,6 +2,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from rbpf.cli import main
 
 
@@ -131,6 +133,23 @@ def test_run_help_gives_every_parameter_a_meaning_and_default():
     out = subprocess.run([sys.executable, "-m", "rbpf", "map", "--help"], capture_output=True, text=True,
                          env={**os.environ, "COLUMNS": "400"}).stdout
     assert "--delta" in out and "--particles" not in out and "--srr" not in out
+
+
+def test_the_configuration_stays_small_and_reads_old_loop_closure_switches():
+    """At most 35 keys; loopClosure is one choice, and the true / false of configurations written before it
+    was one still read as 'online' / 'off'."""
+    import dataclasses
+
+    from rbpf.config import Config
+    from rbpf.errors import ConfigError
+
+    assert len(dataclasses.fields(Config)) <= 35
+    assert Config.from_dict({"loopClosure": "true"}).loopClosure == "online"
+    assert Config.from_dict({"loopClosure": False}).closes_loops is False
+    end = Config.from_dict({"loopClosure": "end"})
+    assert end.closes_loops and not end.closes_loops_online
+    with pytest.raises(ConfigError, match="loopClosure"):
+        Config.from_dict({"loopClosure": "sometimes"})
 
 
 def test_quiet_prints_nothing_but_warnings(tmp_path, capsys):

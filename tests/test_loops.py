@@ -132,7 +132,7 @@ def test_loop_closure_keeps_a_simulated_run_within_bounds(tmp_path):
 
     sim = simulate(tmp_path / "sim", SimConfig(seed=7, loops=2))
     out = tmp_path / "run"
-    m = RunJob(sim["log"], out, Config(particles=8, loopClosure=True, refineScans=False), progress=False).run()
+    m = RunJob(sim["log"], out, Config(particles=8, loopClosure="online", refineScans=False), progress=False).run()
     assert m["loop_closure"]["closures"] >= 1
     rel = str(tmp_path / "sim" / "relations.txt")
     closed = evaluate_files(out / "trajectory.txt", rel)["trans_mean"]

@@ -114,13 +114,13 @@ def test_filter_takes_the_corrected_path_where_its_particles_lose_the_loop(tmp_p
     simulate(tmp_path / "sim", SimConfig(seed=7, loops=3, rot_bias=0.04, trans_scale=1.06))
     rel = tmp_path / "sim" / "relations.txt"
     err = {}
-    for on in ("true", "false"):
+    for on in ("online", "end"):
         out = tmp_path / on
         assert main(["run", str(tmp_path / "sim" / "sim.clf"), "--out", str(out), "--particles", "3", "--seed", "1",
-                     "-q", "--loopClosureOnline", on]) == 0
+                     "-q", "--loopClosure", on]) == 0
         m = json.loads((out / "metrics.json").read_text())
         err[on] = (evaluate_files(out / "trajectory.online.txt", rel)["trans_mean"],
                    evaluate_files(out / "trajectory.txt", rel)["trans_mean"], m["loop_closure_online"])
-    assert err["true"][2]["applied"] >= 1 and err["false"][2] is None
-    assert err["true"][0] < 0.75 * err["false"][0], err
-    assert err["true"][1] <= 1.05 * err["false"][1], err
+    assert err["online"][2]["applied"] >= 1 and err["end"][2] is None
+    assert err["online"][0] < 0.75 * err["end"][0], err
+    assert err["online"][1] <= 1.05 * err["end"][1], err
