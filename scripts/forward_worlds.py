@@ -1,6 +1,6 @@
 """The inverse and the forward model's maps of simulated worlds with exact poses: wall precision and recall
 (one cell of tolerance), the share of hits' end points in occupied cells and the beams' log-likelihood under
-each map, as a markdown table (docs/benchmarks.md).
+each map, as a markdown table (`python scripts/bench.py worlds --record` puts it in docs/benchmarks.md).
 
     python scripts/forward_worlds.py [--out DIR] [--only NAME ...]
 """
@@ -40,7 +40,13 @@ WORLDS = {
 }
 
 
-def run(name, sc, root: Path) -> str:
+HEADER = ["world (exact poses, 1 % dropouts)", "inverse: precision / recall", "forward: precision / recall",
+          "end points in occupied cells: inverse / forward", "log-likelihood: inverse / forward",
+          "fitted p_return, sigma", "forward map's time"]
+
+
+def run(name, sc, root: Path) -> list:
+    """The row of world ``name``: its log simulated under ``root``, then both maps from the exact poses."""
     d = root / "".join(ch if ch.isalnum() else "_" for ch in name)
     simulate(d, sc)
     cells = []
@@ -52,9 +58,9 @@ def run(name, sc, root: Path) -> str:
         cells.append(f"{p:.3f} / {r:.3f}")
     f = json.loads((d / "forward" / "metrics.json").read_text())["forward_model"]
     inv, fwd = f["inverse_map"], f["forward_map"]
-    return (f"| {name} | {cells[0]} | {cells[1]} | {inv['endpoints_on_occupied']:.3f} / "
-            f"{fwd['endpoints_on_occupied']:.3f} | {inv['loglik']:.0f} / {fwd['loglik']:.0f} | "
-            f"{f['beam_model']['p_return']:.3f}, {f['beam_model']['sigma_m'] * 100:.1f} cm | {f['seconds']:.1f} s |")
+    return [name, *cells, f"{inv['endpoints_on_occupied']:.3f} / {fwd['endpoints_on_occupied']:.3f}",
+            f"{inv['loglik']:.0f} / {fwd['loglik']:.0f}",
+            f"{f['beam_model']['p_return']:.3f}, {f['beam_model']['sigma_m'] * 100:.1f} cm", f"{f['seconds']:.1f} s"]
 
 
 def cli(argv=None) -> int:
@@ -62,17 +68,15 @@ def cli(argv=None) -> int:
     ap.add_argument("--out", help="keep the logs and maps here (default: a temporary folder)")
     ap.add_argument("--only", nargs="*", help="worlds whose name contains one of these")
     a = ap.parse_args(argv)
-    print("| world (exact poses, 1 % dropouts) | inverse: precision / recall | forward: precision / recall | "
-          "end points in occupied cells: inverse / forward | log-likelihood: inverse / forward | fitted p_return, "
-          "sigma | forward map's time |")
-    print("|---|---|---|---|---|---|---|")
+    print("| " + " | ".join(HEADER) + " |")
+    print("|" + "---|" * len(HEADER))
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(a.out) if a.out else Path(tmp)
         os.makedirs(root, exist_ok=True)
         for name, sc in WORLDS.items():
             if a.only and not any(o in name for o in a.only):
                 continue
-            print(run(name, sc, root), flush=True)
+            print("| " + " | ".join(run(name, sc, root)) + " |", flush=True)
     return 0
 
 
