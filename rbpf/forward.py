@@ -14,10 +14,12 @@ a return is a Gaussian round the cell's distance along the beam; besides, unexpe
 passed every occupied cell. A beam counts its first ``DEPTH`` occupied cells (past them it is absorbed).
 
 Optimisation is the seeds' coordinate ascent: each cell in turn takes the value (free or occupied) with the
-higher objective, sweeps repeat until no cell changes. The objective never decreases. Only cells within
-``BAND`` cells of some hit's end cell can raise it by being occupied (a cell farther from every end point
-only moves its beams' returns away from their readings), so those cells and the cells the inverse map holds
-as occupied are the ones optimised; every other cell is free. Each beam keeps its candidate cells in order
+higher objective, sweeps repeat until no cell changes. The objective never decreases. The cells optimised
+are those within ``BAND`` cells of some hit's end cell (a cell farther from every end point only moves its
+beams' returns away from their readings) and those the inverse map holds as occupied; every other cell is
+free. ``BAND`` is 0: a wall is claimed only where a reading ends, as map_server's picture of the map implies
+(a cell beside an end point can still gain a little through the hit Gaussian's tail, a one-cell shift of the
+wall the evidence does not tell apart). Each beam keeps its candidate cells in order
 and its first occupied ones, so a flip costs the beams through that cell whose first occupied cells it
 changes. A free cell's beams that pass it can each raise its change by at most a bound, so a sweep stops
 reading them once the cell cannot flip; and it evaluates a chunk of cells on all threads at once, then visits
@@ -45,7 +47,7 @@ from rbpf.forwardmodel import CNT, D0, DEPTH, LL, NORET, ROW, Z, BeamModel, _log
 from rbpf.forwardsweep import _sweep
 
 
-BAND = 2                # cells round each hit's end cell whose occupancy is optimised
+BAND = 0                # cells round each hit's end cell whose occupancy is optimised (0: that cell)
 MAX_SWEEPS = 50
 CHUNK = 512             # cells a sweep evaluates at once on all threads before it visits them in order
 SPLIT = 7.0             # a cell more than this many hit sigmas before a beam's reading is one the beam passes

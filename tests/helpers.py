@@ -113,3 +113,51 @@ def map_of(poses, res=0.047):
         r, a = scan_at(p)
         integrate_scan(g, [0], np.array([p]), np.zeros(3), r, a, MODEL)
     return g
+
+
+def cells_with_hits(map_dir, log, trajectory, stamps=None):
+    """The cells of ``map_dir``'s map (bool, as map.npy) in which some reading of ``log`` ends: each scan (of
+    ``stamps`` only where given) at its pose in ``trajectory``, readings below the run's maxRange and
+    maxUrange (metrics.json), each end point by plain trigonometry."""
+    import json
+
+    from rbpf.logs import open_log
+    from rbpf.outputs import read_trajectory
+
+    prob, origin, res = read_map(f"{map_dir}/map.yaml")
+    ranges = json.loads(open(f"{map_dir}/metrics.json").read())["ranges"]
+    pose_of = dict(zip(*read_trajectory(trajectory)))
+    has = np.zeros(prob.shape, dtype=bool)
+    i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
+    for s in open_log(str(log)):
+        if (stamps is not None and s.stamp_str not in stamps) or s.stamp_str not in pose_of:
+            continue
+        x, y, t = pose_of[s.stamp_str]
+        mx, my, mt = s.laser_pose
+        lx, ly = x + math.cos(t) * mx - math.sin(t) * my, y + math.sin(t) * mx + math.cos(t) * my
+        r, a = np.asarray(s.ranges, float), np.asarray(s.angles, float)
+        ok = np.isfinite(r) & (r > 0) & (r < ranges["maxRange"]) & (r <= ranges["maxUrange"])
+        i = np.floor((lx + r[ok] * np.cos(t + mt + a[ok])) / res).astype(int) - i0
+        j = np.floor((ly + r[ok] * np.sin(t + mt + a[ok])) / res).astype(int) - j0
+        inside = (i >= 0) & (j >= 0) & (i < prob.shape[1]) & (j < prob.shape[0])
+        has[j[inside], i[inside]] = True
+    return has
+
+
+def read_pgm(path):
+    """A binary PGM image as rows (top row first)."""
+    data = path.read_bytes()
+    parts, pos = [], 0
+    while len(parts) < 4:                       # magic, width, height, maxval; comments skipped
+        while data[pos:pos + 1].isspace():
+            pos += 1
+        if data[pos:pos + 1] == b"#":
+            pos = data.index(b"\n", pos) + 1
+            continue
+        end = pos
+        while not data[end:end + 1].isspace():
+            end += 1
+        parts.append(data[pos:end])
+        pos = end
+    w, h = int(parts[1]), int(parts[2])
+    return np.frombuffer(data[pos + 1:pos + 1 + w * h], dtype=np.uint8).reshape(h, w)

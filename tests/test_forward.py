@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from helpers import precision_recall
+from helpers import cells_with_hits, precision_recall, read_pgm
 from rbpf.cli import main
 from rbpf import forward as F
 from rbpf import forwardmodel as FM
@@ -154,6 +154,9 @@ def test_forward_map_holds_thin_walls_the_inverse_map_blurs(tmp_path, world):
         assert main(["map", str(sim / "sim.clf"), "--out", str(out), "--poses", str(sim / "ground_truth.txt"),
                      "--quiet"] + opt) == 0
         figures[model] = precision_recall(out / "map.yaml", sim)
+        # map_server's picture: no cell drawn occupied unless a reading ends in it
+        dark = read_pgm(out / "map.pgm")[::-1] == 0
+        assert dark.any() and not (dark & ~cells_with_hits(out, sim / "sim.clf", sim / "ground_truth.txt")).any()
     (p_inv, r_inv), (p_fwd, r_fwd) = figures["inverse"], figures["forward"]
     assert p_fwd >= 0.98 and r_fwd >= 0.98, figures
     assert min(p_fwd, r_fwd) > min(p_inv, r_inv), figures
@@ -190,4 +193,8 @@ def test_run_with_the_forward_map_refines_against_it(sim_drift, tmp_path):
     assert set(np.unique(prob[np.isfinite(prob)]).tolist()) == {0.0, 1.0}
     rows = (tmp_path / "forward" / "residuals.txt").read_text().splitlines()[1:]
     assert len(rows) == m["updates"]
+    # the map is the updates' scans at the filter's poses: each of its walls holds one of their readings
+    hits = cells_with_hits(tmp_path / "forward", sim_drift / "sim.clf", tmp_path / "forward" / "trajectory.online.txt",
+                           {r.split()[0] for r in rows})
+    assert (prob == 1.0).any() and not ((prob == 1.0) & ~hits).any()
     assert errs["forward"] <= 1.1 * errs["inverse"] + 0.002, errs

@@ -2,7 +2,7 @@ import numpy as np
 
 from rbpf.cli import main
 from rbpf.outputs import read_map
-from helpers import precision_recall, wall_cells
+from helpers import precision_recall, read_pgm, wall_cells
 
 
 def test_exact_odometry_map_recovers_the_walls(sim_exact, tmp_path):
@@ -17,28 +17,10 @@ def test_exact_odometry_map_recovers_the_walls(sim_exact, tmp_path):
     _check_trinary(out)
 
 
-def _read_pgm(path):
-    data = path.read_bytes()
-    parts, pos = [], 0
-    while len(parts) < 4:                       # magic, width, height, maxval; comments skipped
-        while data[pos:pos + 1].isspace():
-            pos += 1
-        if data[pos:pos + 1] == b"#":
-            pos = data.index(b"\n", pos) + 1
-            continue
-        end = pos
-        while not data[end:end + 1].isspace():
-            end += 1
-        parts.append(data[pos:end])
-        pos = end
-    w, h = int(parts[1]), int(parts[2])
-    return np.frombuffer(data[pos + 1:pos + 1 + w * h], dtype=np.uint8).reshape(h, w)
-
-
 def _check_trinary(out):
     """map.pgm is map_server's trinary image of map.npy: 0 occupied, 254 free, 205 no evidence either way
     (never seen, at the prior, or in between); map.yaml says so."""
-    img = _read_pgm(out / "map.pgm")[::-1]      # row 0 = lowest y, as map.npy
+    img = read_pgm(out / "map.pgm")[::-1]      # row 0 = lowest y, as map.npy
     prob = np.load(out / "map.npy")
     assert img.shape == prob.shape
     assert set(np.unique(img).tolist()) <= {0, 205, 254}
