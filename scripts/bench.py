@@ -70,6 +70,7 @@ INTRO = {
         "(the fitted beam model)."),
 }
 ORDER = ("accuracy", "speed", "worlds")
+STARTED_ON = "unknown"
 
 
 # ---- processes ---------------------------------------------------------------------------------------
@@ -124,7 +125,7 @@ def record(job: str, command, tables, notes=()) -> None:
     render docs/benchmarks.md again."""
     RECORDS.mkdir(parents=True, exist_ok=True)
     doc = {"job": job, "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-           "commit": commit(), "machine": machine(), "command": command, "tables": tables, "notes": list(notes)}
+           "commit": STARTED_ON, "machine": machine(), "command": command, "tables": tables, "notes": list(notes)}
     tmp = RECORDS / f".{job}.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1, ensure_ascii=False) + "\n")
     os.replace(tmp, RECORDS / f"{job}.json")
@@ -371,6 +372,8 @@ def main(argv=None) -> int:
     sp.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,...]",
                     help="run each particle count once per variant")
     a = ap.parse_args(argv)
+    global STARTED_ON
+    STARTED_ON = commit()            # the code measured, whatever is committed while the job runs
     if a.job == "render":
         print(render())
         return 0
