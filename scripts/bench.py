@@ -6,7 +6,7 @@ its table in docs/bench/JOB.json with the date, the commit, the machine and the 
 `render` writes docs/benchmarks.md from every recorded table (each job with --record renders it too).
 
     python scripts/bench.py accuracy --record [--only intel fr079 killian ...] [--seeds 0 1 2]
-    python scripts/bench.py speed --record [LOG] [--particles 1 30 300]
+    python scripts/bench.py speed --record [LOG] [--particles 30 300]
     python scripts/bench.py worlds --record
     python scripts/bench.py render
 
@@ -304,7 +304,11 @@ def speed(a) -> int:
             jit = _compile_time(tmp, base)
             print(f"compile {jit['compile_s']:.1f} s (cold {jit['cold_s']:.1f} s, warm {jit['warm_s']:.1f} s); "
                   f"a warm start on {jit['start_scans']} scans {jit['start_s']:.2f} s", flush=True)
-        run_child(log, os.path.join(tmp, "warmup"), {"particles": 1, **base})   # the cache for this log
+        warm = log                                             # the cache for this log: its first scans
+        if log.suffix in (".clf", ".log", ".gz"):
+            warm = os.path.join(tmp, "head.clf")
+            _log_head(log, warm, 300)
+        run_child(warm, os.path.join(tmp, "warmup"), {"particles": 2, **base})
         print(" | ".join(head), flush=True)
         for n in a.particles:
             for i, (label, extra) in enumerate(variants):
@@ -363,7 +367,7 @@ def main(argv=None) -> int:
     acc.add_argument("--seeds", type=int, nargs="+", help="these seeds instead of each log's own")
     sp = sub.choices["speed"]
     sp.add_argument("log", nargs="?", help="default: Intel from --datasets, with its relations")
-    sp.add_argument("--particles", type=int, nargs="+", default=[1, 30, 300])
+    sp.add_argument("--particles", type=int, nargs="+", default=[30, 300])
     sp.add_argument("--relations")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement")
