@@ -45,11 +45,8 @@ def fit_pass(grid, x, y, th, beams, kernel, sigma, patches, patched):
             w = math.exp(-best * ks)
             sc += w
             nf += 1
-            # about the laser, so that the sums keep their precision far from the origin
-            ux = ex - lx
-            uy = ey - ly
-            vx = mx - lx
-            vy = my - ly
+            # the end point u and its hit point v about the laser: the sums keep their precision far from the origin
+            ux, uy, vx, vy = ex - lx, ey - ly, mx - lx, my - ly
             sw += w
             spx += w * ux
             spy += w * uy
