@@ -1,6 +1,8 @@
 """The run configuration: one frozen dataclass, GMapping's parameter names and defaults.
 
-Read from TOML (``--config``), every field also a CLI option of the same name (``--linearUpdate 0.5``).
+Its fields are the table ``rbpf/parameters.toml`` (each key's type, default, group in ``rbpf run --help``
+and one-line meaning with its unit, kept as the field's metadata). Read from TOML (``--config``), every field
+also a CLI option of the same name (``--linearUpdate 0.5``).
 An unknown key is an error naming the key and the nearest known one. The effective config (with maxRange
 and maxUrange filled in from the log) is written beside the results as ``config.toml``.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import os
 from dataclasses import dataclass, field, fields
 
 from rbpf.errors import ConfigError
@@ -27,72 +30,35 @@ MAP_MODELS = ("inverse", "forward")
 # loop closure: while filtering and on the best path before the final map, only before the final map, never
 LOOP_CLOSURES = ("online", "end", "off")
 
-# the groups of rbpf run --help
-FILTER, MOTION, MATCHING, PROPOSAL = "filter", "motion", "scan matching", "proposal and resampling"
-MAP, INPUT, ODOMETRY, OUTPUT = "map", "input", "odometry", "output"
-GROUPS = (FILTER, MOTION, MATCHING, PROPOSAL, MAP, INPUT, ODOMETRY, OUTPUT)
+PARAMETERS = "parameters.toml"
 
 
-def _p(default, group: str, help: str, **more):
-    """A parameter: its default, its group in ``rbpf run --help`` and its one-line meaning (unit, default);
-    ``from_bool=(if_true, if_false)``: a choice that also reads true / false."""
-    return field(default=default, metadata={"group": group, "help": help, **more})
+def _parameters() -> dict:
+    """The table of parameters: {group: {name: {default?, type, help, ...}}}, in file order."""
+    with open(os.path.join(os.path.dirname(__file__), PARAMETERS), "rb") as f:
+        return _toml.load(f)
 
 
-@dataclass(frozen=True)
+def _with_parameters(cls):
+    """``cls`` as a frozen dataclass whose fields are the table's parameters, in its order."""
+    table = _parameters()
+    notes = cls.__dict__.get("__annotations__", {})
+    cls.__annotations__ = notes
+    for group, params in table.items():
+        for name, spec in params.items():
+            meta = {"group": group, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in spec.items()
+                                       if k not in ("default", "type")}}
+            notes[name] = spec["type"]
+            setattr(cls, name, field(default=spec.get("default"), metadata=meta))
+    return dataclass(frozen=True)(cls)
+
+
+# the groups of rbpf run --help, in its order
+GROUPS = tuple(_parameters())
+
+
+@_with_parameters
 class Config:
-    # ---- the filter
-    particles: int = _p(30, FILTER, 'number of particles')
-    seed: int = _p(0, FILTER, "seed of the run's one random generator: a run is reproducible")
-    odometry: str = _p("wheel", ODOMETRY,
-                       "'wheel' (the log's), 'kiss-icp', 'fused' (kiss-icp seeded by wheel), 'none'")
-    # ---- the map
-    delta: float = _p(0.05, MAP, 'cell size (m)')
-    maxRange: float | None = _p(None, MAP, 'readings at or above are no-returns (m; from the log when not set)')
-    maxUrange: float | None = _p(None, MAP, 'rays are cut here (m; from the log when not set)')
-    lOcc: float = _p(0.85, MAP, 'log-odds added where a beam ends')
-    lFree: float = _p(-0.4, MAP, 'log-odds added where a beam passes')
-    mapModel: str = _p("forward", MAP, "the final map: 'forward' (the map that best explains every beam under a "
-                       "beam model fitted to the log; the refinement matches against it) or 'inverse' (log-odds)")
-    # ---- the scan score
-    sigma: float = _p(0.05, MATCHING, "the climb's score exp(-d^2 / (2 sigma^2)), annealed (m)")
-    lsigma: float = _p(0.075, MATCHING, 'likelihood -d^2 / lsigma per beam (m^2)')
-    kernelSize: int = _p(1, MATCHING, "cells searched around each beam's end point")
-    lskip: int = _p(0, MATCHING, 'one beam in lskip + 1 used for matching')
-    # ---- the hill climb
-    lstep: float = _p(0.05, MATCHING, "the climb's first linear step (m)")
-    astep: float = _p(0.05, MATCHING, "the climb's first angular step (rad)")
-    iterations: int = _p(5, MATCHING, "the climb's step halvings")
-    # ---- the motion model
-    srr: float = _p(0.1, MOTION, 'translation error from translation (m/m)')
-    srt: float = _p(0.2, MOTION, 'rotation error from translation (rad/m)')
-    str: float = _p(0.1, MOTION, 'translation error from rotation (m/rad)')
-    stt: float = _p(0.2, MOTION, 'rotation error from rotation (rad/rad)')
-    # ---- update gating
-    linearUpdate: float = _p(1.0, MOTION, 'a scan is an update after this much travel (m)')
-    angularUpdate: float = _p(0.5, MOTION, '... or this much turn (rad)')
-    temporalUpdate: float = _p(-1.0, MOTION, '... or this much time (s; < 0: never by time)')
-    # ---- proposal and resampling
-    ogain: float = _p(3.0, PROPOSAL, 'weights tempered: exp((w - max w) / (ogain * 30))')
-    resampleThreshold: float = _p(0.5, PROPOSAL, 'resample when Neff < this x particles')
-    minimumScore: float = _p(0.0, PROPOSAL, 'a match scoring at most this falls back to the motion sample')
-    llsamplerange: float = _p(0.01, PROPOSAL, "the proposal's grid round the mode: half width in x and y (m)")
-    lasamplerange: float = _p(0.005, PROPOSAL, '... half width in angle (rad)')
-    # ---- input
-    odomLag: float | None = _p(None, INPUT,
-                               'the scan at t takes the odometry at t + odomLag (s; measured from the log when not set)')
-    scanTopic: str = _p("", INPUT, "bags: the LaserScan topic ('' = the bag's only one)")
-    odomTopic: str = _p("", INPUT, "bags: the Odometry topic ('' = the bag's only one, else /tf)")
-    baseFrame: str = _p("", INPUT,
-                        "bags: the robot frame ('' = the Odometry child frame, else base_footprint / base_link)")
-    laserPose: str = _p("", INPUT,
-                        "bags: 'x,y,theta' of the laser in baseFrame where /tf_static lacks it (m, m, rad)")
-    # ---- after the filter
-    refineScans: bool = _p(True, OUTPUT, 'trajectory.txt: every scan matched against the final map')
-    loopClosure: str = _p("online", OUTPUT, "'online' (while filtering: the particles take the corrected path; and "
-                          "on the best path before the final map), 'end' (only before the final map) or 'off'",
-                          from_bool=("online", "off"))
-
     # ---- fixed choices: named here, not keys. Each was a switch or a tuning that the measurements across the
     # logs and the simulator's worlds left at one value (docs/design.md says why, one paragraph each) ----------
     motionModel = "local"        # the robot-frame Gaussian odometry model; 'pr' (rot1, trans, rot2) was no better
