@@ -39,22 +39,22 @@ def _parameters() -> dict:
         return _toml.load(f)
 
 
+TABLE = _parameters()
+# the groups of rbpf run --help, in its order
+GROUPS = tuple(TABLE)
+
+
 def _with_parameters(cls):
     """``cls`` as a frozen dataclass whose fields are the table's parameters, in its order."""
-    table = _parameters()
     notes = cls.__dict__.get("__annotations__", {})
     cls.__annotations__ = notes
-    for group, params in table.items():
+    for group, params in TABLE.items():
         for name, spec in params.items():
             meta = {"group": group, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in spec.items()
                                        if k not in ("default", "type")}}
             notes[name] = spec["type"]
             setattr(cls, name, field(default=spec.get("default"), metadata=meta))
     return dataclass(frozen=True)(cls)
-
-
-# the groups of rbpf run --help, in its order
-GROUPS = tuple(_parameters())
 
 
 @_with_parameters
