@@ -4,6 +4,12 @@ import sys
 
 import pytest
 
+# Under pytest-xdist each worker has a core to itself: numba's threads are shared out among the workers so
+# that they do not contend (a test that needs a thread count sets NUMBA_NUM_THREADS for its own subprocess).
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
+    os.environ.setdefault("NUMBA_NUM_THREADS", str(max(1, (os.cpu_count() or 1)
+                                                       // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 SHARED = os.path.abspath(os.path.join(HERE, "..", "..", "shared", "datasets"))

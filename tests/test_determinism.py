@@ -5,30 +5,26 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import shared_log
 from helpers import StopAt
 
 
-def _run(log, out, threads, extra=()):
+def _run(log, out, threads, cfg_args):
+    """``rbpf run`` in a subprocess with ``threads`` numba threads."""
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
-    cmd = [sys.executable, "-m", "rbpf", "run", *([log] if log else []), "--out", str(out), "--particles", "10",
-           "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "3", *extra]
+    cmd = [sys.executable, "-m", "rbpf", "run", *([log] if log else []), "--out", str(out), *cfg_args]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     return out
 
 
-def _intel_head(tmp_path, lines=4000):
-    """The first ``lines`` lines of intel.clf (skips the test when the public logs are absent)."""
-    src = shared_log("intel", "intel.clf")
-    head = tmp_path / "intel_head.clf"
-    with open(src) as f, open(head, "w") as g:
-        for k, line in enumerate(f):
-            if k >= lines:
-                break
-            g.write(line)
-    return head
+def _other_threads():
+    """A thread count other than this process's (the runs below compare the two)."""
+    import numba
+
+    return 2 if numba.get_num_threads() == 1 else 1
 
 
 def _same(a, b):
@@ -36,78 +32,92 @@ def _same(a, b):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
 
 
-def _sample_head(tmp_path, lines=4200):
-    """The first ``lines`` lines of the bundled sample: two thirds of its scans, past the first loop closures."""
-    import gzip
-
-    from rbpf.prepare import sample_log_path
-
-    head = tmp_path / "sample_head.clf"
-    with gzip.open(sample_log_path(), "rt") as f, open(head, "w") as g:
-        for k, line in enumerate(f):
-            if k >= lines:
-                break
-            g.write(line)
-    return head
+# One uninterrupted run of each log, in this process, that the tests below reproduce another way: with
+# another number of threads, resumed from a checkpoint, or with the log read again instead of kept.
+SAMPLE_ARGS = ["--particles", "10", "--seed", "4"]
+INTEL_ARGS = ["--particles", "10", "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "2"]
 
 
-def test_threads_do_not_change_the_result_sample(tmp_path):
-    head = str(_sample_head(tmp_path))
-    _same(_run(head, tmp_path / "t1", 1), _run(head, tmp_path / "t2", 2))
-
-
-def test_threads_do_not_change_the_result_intel_prefix(tmp_path):
-    head = _intel_head(tmp_path)
-    _same(_run(str(head), tmp_path / "t1", 1), _run(str(head), tmp_path / "t2", 2))
-
-
-def test_resume_equals_uninterrupted_intel_prefix(tmp_path):
-    from rbpf.cli import main
+def _config(args):
     from rbpf.config import Config
+
+    return Config(**{args[k].lstrip("-"): float(args[k + 1]) if "." in args[k + 1] else int(args[k + 1])
+                     for k in range(0, len(args), 2)})
+
+
+@pytest.fixture(scope="module")
+def sample_run(tmp_path_factory):
     from rbpf.pipeline import RunJob
 
-    head = _intel_head(tmp_path)
-    cfg = Config(particles=10, linearUpdate=0.5, angularUpdate=0.5, seed=2)
-    full, part = tmp_path / "full", tmp_path / "part"
-    RunJob(str(head), full, cfg, progress=False).run()
-    RunJob(str(head), part, cfg, progress=False, stop=StopAt(700), checkpoint_every=25).run()
+    out = tmp_path_factory.mktemp("sample_full")
+    RunJob(None, out, _config(SAMPLE_ARGS), progress=False).run()
+    return out
+
+
+@pytest.fixture(scope="module")
+def intel_run(tmp_path_factory):
+    """The first 4000 lines of intel.clf (skips when the public logs are absent) and its run."""
+    from rbpf.pipeline import RunJob
+
+    src = shared_log("intel", "intel.clf")
+    d = tmp_path_factory.mktemp("intel_head")
+    head = d / "intel_head.clf"
+    with open(src) as f, open(head, "w") as g:
+        for k, line in enumerate(f):
+            if k >= 4000:
+                break
+            g.write(line)
+    RunJob(str(head), d / "full", _config(INTEL_ARGS), progress=False).run()
+    return head, d / "full"
+
+
+def test_threads_do_not_change_the_result_sample(sample_run, tmp_path):
+    _same(_run(None, tmp_path / "t", _other_threads(), SAMPLE_ARGS), sample_run)
+
+
+def test_threads_do_not_change_the_result_intel_prefix(intel_run, tmp_path):
+    head, full = intel_run
+    _same(_run(str(head), tmp_path / "t", _other_threads(), INTEL_ARGS), full)
+
+
+def test_resume_equals_uninterrupted_intel_prefix(intel_run, tmp_path):
+    from rbpf.cli import main
+    from rbpf.pipeline import RunJob
+
+    head, full = intel_run
+    part = tmp_path / "part"
+    RunJob(str(head), part, _config(INTEL_ARGS), progress=False, stop=StopAt(700), checkpoint_every=25).run()
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
 
 
-def test_resume_equals_uninterrupted_sample(tmp_path):
+def test_resume_equals_uninterrupted_sample(sample_run, tmp_path):
     from rbpf.cli import main
-    from rbpf.config import Config
     from rbpf.pipeline import RunJob
 
-    cfg = Config(particles=10, seed=4)
-    full, part = tmp_path / "full", tmp_path / "part"
-    RunJob(None, full, cfg, progress=False).run()
-    RunJob(None, part, cfg, progress=False, stop=StopAt(150), checkpoint_every=10).run()
-    assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
+    part = tmp_path / "part"
+    RunJob(None, part, _config(SAMPLE_ARGS), progress=False, stop=StopAt(150), checkpoint_every=10).run()
+    assert (part / "trajectory.txt").read_bytes() != (sample_run / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
-    _same(part, full)
+    _same(part, sample_run)
 
 
-def test_kept_beams_equal_the_log_read_again(tmp_path, monkeypatch):
+def test_kept_beams_equal_the_log_read_again(sample_run, tmp_path, monkeypatch):
     """The final map and the refinement read the beams the filter kept; with no room to keep them they read
     the log again, and every output is the same."""
     import rbpf.scanstore as S
-    from rbpf.config import Config
     from rbpf.logs import open_log
     from rbpf.pipeline import RunJob
     from rbpf.prepare import sample_log_path
 
-    cfg = Config(particles=5, seed=2)
-    kept, again = tmp_path / "kept", tmp_path / "again"
-    RunJob(None, kept, cfg, progress=False).run()
+    again = tmp_path / "again"
     monkeypatch.setattr(S, "SCAN_CACHE_BYTES", 0)
     cache = S.ScanCache()
     cache.add(next(iter(open_log(sample_log_path()))))
     assert cache.full and not cache.items
-    RunJob(None, again, cfg, progress=False).run()
-    _same(kept, again)
-    assert (kept / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()
+    RunJob(None, again, _config(SAMPLE_ARGS), progress=False).run()
+    _same(sample_run, again)
+    assert (sample_run / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()
 
 
 def test_scan_cache_gives_back_every_scan_it_kept(monkeypatch):
