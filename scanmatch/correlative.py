@@ -39,15 +39,50 @@ def build_pyramid(points: np.ndarray, res: float, sigma: float, depth: int) -> P
     hi = np.floor(pts.max(axis=0) / res).astype(np.int64) + margin
     w = int(hi[0] - lo[0] + 1)
     h = int(hi[1] - lo[1] + 1)
-    occ = np.ones((h, w), dtype=bool)
     ij = np.floor(pts / res).astype(np.int64) - lo
-    occ[ij[:, 1], ij[:, 0]] = False
-    d = ndimage.distance_transform_edt(occ) * res
     levels = np.empty((depth + 1, h, w), dtype=np.uint8)
-    levels[0] = np.round(255.0 * np.exp(-0.5 * (d / sigma) ** 2)).astype(np.uint8)
+    kernel = _kernel(res, sigma)
+    r = kernel.shape[0] // 2
+    hit = np.zeros((h, w), dtype=bool)
+    hit[ij[:, 1], ij[:, 0]] = True
+    ci, cj = np.nonzero(hit)
+    if ci.shape[0] * kernel.size <= 32 * h * w:
+        levels[0] = 0
+        _stamp(ci, cj, kernel, r, levels[0])
+    else:        # points so dense that the distance transform of the whole grid is cheaper; the same values
+        levels[0] = _likelihood(ndimage.distance_transform_edt(~hit) * res, sigma)
     for k in range(1, depth + 1):
         _max_blocks(levels[k - 1], 1 << (k - 1), levels[k])
     return Pyramid(levels, float(lo[0] * res), float(lo[1] * res), float(res))
+
+
+def _likelihood(d, sigma):
+    """The grid's values, in 1/255, at distances ``d`` (metres) from the nearest point."""
+    return np.round(255.0 * np.exp(-0.5 * (d / sigma) ** 2)).astype(np.uint8)
+
+
+def _kernel(res, sigma):
+    """The values of the cells round a point, (2r + 1) x (2r + 1), r the first whole number of cells at which
+    the value is 0: no cell farther from every point than r cells (in x or in y) has a value above 0."""
+    r = 1
+    while _likelihood(np.array([r * res]), sigma)[0] > 0:
+        r += 1
+    k = np.arange(-r, r + 1, dtype=np.int64)
+    return _likelihood(np.sqrt((k[:, None] ** 2 + k[None, :] ** 2).astype(np.float64)) * res, sigma)
+
+
+@njit(cache=True)
+def _stamp(ci, cj, kernel, r, out):
+    """out = the maximum over the point cells (ci, cj) of ``kernel`` centred on each: the value at the nearest
+    point's distance, as the value falls with the distance (the distance transform's grid, cell for cell)."""
+    h, w = out.shape
+    for p in range(ci.shape[0]):
+        i0, j0 = ci[p] - r, cj[p] - r
+        for a in range(max(0, -i0), min(2 * r + 1, h - i0)):
+            for b in range(max(0, -j0), min(2 * r + 1, w - j0)):
+                v = kernel[a, b]
+                if v > out[i0 + a, j0 + b]:
+                    out[i0 + a, j0 + b] = v
 
 
 @njit(cache=True)

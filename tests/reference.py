@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 
 STOP_LO = math.log(0.65 / 0.35)   # written out here: the reference does not import the kernel's constants
 
@@ -117,6 +119,25 @@ def score_ref(cells, res, pose, mount, bx, by, fx, fy, kernel, occ_thr, sigma, l
         else:
             l += null_lik / lsigma
     return s, l, nf
+
+
+def likelihood_grid_ref(points, res, sigma):
+    """The correlative matcher's likelihood grid of ``points`` cell by cell: every cell of the points' bounding
+    box (with a margin of 3 sigma and one cell) gets round(255 exp(-d^2 / 2 sigma^2)), d the distance in metres
+    from its centre to the nearest cell holding a point, found by trying them all. Returns (grid, x0, y0)."""
+    pts = np.asarray(points, dtype=np.float64)
+    margin = int(math.ceil(3.0 * sigma / res)) + 1
+    lo = np.floor(pts.min(axis=0) / res).astype(np.int64) - margin
+    hi = np.floor(pts.max(axis=0) / res).astype(np.int64) + margin
+    cells = np.unique(np.floor(pts / res).astype(np.int64) - lo, axis=0)      # (j, i) of the points' cells
+    w, h = (hi - lo + 1).tolist()
+    grid = np.zeros((h, w), dtype=np.uint8)
+    for i in range(h):
+        for j in range(w):
+            d2 = int(np.min((cells[:, 0] - j) ** 2 + (cells[:, 1] - i) ** 2))
+            d = math.sqrt(d2) * res
+            grid[i, j] = np.uint8(np.round(255.0 * np.exp(-0.5 * (d / sigma) ** 2)))
+    return grid, float(lo[0] * res), float(lo[1] * res)
 
 
 def best_pose_ref(level0, x0, y0, res, pts, guess, cells, steps, da):

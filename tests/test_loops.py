@@ -8,7 +8,7 @@ import pytest
 
 from rbpf.posegraph import PoseGraph
 from rbpf.poses import compose, relative, wrap
-from reference import best_pose_ref, smooth_score_ref
+from reference import best_pose_ref, likelihood_grid_ref, smooth_score_ref
 from scanmatch import correlative as cm
 
 
@@ -86,6 +86,19 @@ def test_pyramid_levels_bound_their_blocks():
         for i in range(0, h, 5):
             for j in range(0, w, 5):
                 assert lv[k, i, j] == lv[0, i:i + n, j:j + n].max()
+
+
+@pytest.mark.parametrize("res, sigma, n, spread", [(0.05, 0.10, 1, 1.0), (0.05, 0.10, 300, 4.0), (0.1, 0.15, 60, 3.0),
+                                                   (0.05, 0.3, 200, 2.0), (0.2, 0.15, 30, 5.0),
+                                                   (0.1, 0.1, 3000, 1.5)])   # last: points packed densely
+def test_likelihood_grid_is_the_nearest_point_distance_cell_by_cell(res, sigma, n, spread):
+    rng = np.random.default_rng(n)
+    pts = rng.uniform(-spread, spread, (n, 2)) + np.array([3.0, -7.0])
+    grid, x0, y0 = likelihood_grid_ref(pts, res, sigma)
+    pyr = cm.build_pyramid(pts, res, sigma, 2)
+    assert (pyr.x0, pyr.y0) == (x0, y0)
+    np.testing.assert_array_equal(pyr.levels[0], grid)
+    assert grid.max() == 255 and (grid == 0).any()
 
 
 def _circle(n, radius=20.0):
