@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from rbpf.pages import CompilerPages
+from rbpf.pages import LIBRARY, CompilerPages
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="madvise(MADV_PAGEOUT) is Linux's")
 
@@ -41,7 +41,8 @@ def twice(a):
     return 2.0 * a
 
 
-out = {"first": float(twice(np.float64(1.5)))}       # LLVM has compiled something: its pages are resident
+import llvmlite
+out = {"first": float(twice(np.float64(1.5))), "llvmlite": llvmlite.__file__}       # LLVM has compiled something: its pages are resident
 out["before"] = resident()
 pages = CompilerPages(regrowth=64 << 10)             # a small compile reads back less than the run's 4 MB
 out["dropped"] = pages.check()
@@ -63,11 +64,43 @@ print("RESULT " + json.dumps(out))
 '''
 
 
-def test_pages_dropped_and_numba_still_works():
-    p = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, timeout=300)
+def _private_llvmlite(root):
+    """A copy of llvmlite under ``root`` whose shared object no other process maps (another test worker's
+    numba maps the installed one, and MADV_PAGEOUT leaves shared pages alone): its files are links to the
+    installed ones but for the shared object, copied."""
+    import os
+    import shutil
+
+    import llvmlite
+
+    src = os.path.dirname(llvmlite.__file__)
+    for d, _, files in os.walk(src):
+        dst = os.path.join(root, "llvmlite", os.path.relpath(d, src))
+        os.makedirs(dst, exist_ok=True)
+        for f in files:
+            if f.startswith(LIBRARY):      # written back to disk, so that its pages count as clean
+                shutil.copy2(os.path.join(d, f), os.path.join(dst, f))
+                with open(os.path.join(dst, f), "rb") as fh:
+                    os.fsync(fh.fileno())
+            else:
+                os.symlink(os.path.join(d, f), os.path.join(dst, f))
+    return root
+
+
+def test_pages_dropped_and_numba_still_works(tmp_path):
+    import os
+    import shutil
+
+    path = os.pathsep.join([str(_private_llvmlite(tmp_path)), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    try:
+        p = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, timeout=300,
+                           env=dict(os.environ, PYTHONPATH=path))
+    finally:
+        shutil.rmtree(tmp_path / "llvmlite")       # 180 MB
     assert p.returncode == 0, p.stderr
     r = json.loads([ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")][-1][7:])
     (before, own), (after, own_after) = r["before"], r["after"]
+    assert r["llvmlite"].startswith(str(tmp_path)), "the child runs on the private copy"
     assert r["first"] == 3.0 and before > 1024, "libllvmlite is loaded and partly resident"
     if own < 1024:
         pytest.skip(f"another process maps the same pages ({before} kB resident, {own} kB this process's alone)")
