@@ -161,3 +161,16 @@ def read_pgm(path):
         pos = end
     w, h = int(parts[1]), int(parts[2])
     return np.frombuffer(data[pos + 1:pos + 1 + w * h], dtype=np.uint8).reshape(h, w)
+
+
+# ---- odometry ----------------------------------------------------------------------------------------
+def odometry_error(sim_dir):
+    """The relation error of a simulated log's own odometry (``sim.clf`` against ``relations.txt``)."""
+    from rbpf.accuracy import evaluate, read_relations
+    from rbpf.logs import open_log
+
+    stamps, odom = [], []
+    for s in open_log(sim_dir / "sim.clf"):
+        stamps.append(s.stamp_str)
+        odom.append(s.odom)
+    return evaluate(stamps, np.array(odom), read_relations(sim_dir / "relations.txt"))

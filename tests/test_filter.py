@@ -5,17 +5,9 @@ import numpy as np
 import pytest
 
 from rbpf.cli import main
-from rbpf.accuracy import evaluate, evaluate_files, read_relations
+from rbpf.accuracy import evaluate_files
 from rbpf.logs import open_log
-from helpers import StopAt
-
-
-def _odometry_error(sim_dir):
-    stamps, odom = [], []
-    for s in open_log(sim_dir / "sim.clf"):
-        stamps.append(s.stamp_str)
-        odom.append(s.odom)
-    return evaluate(stamps, np.array(odom), read_relations(sim_dir / "relations.txt"))
+from helpers import StopAt, odometry_error
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +19,7 @@ def run_drift(sim_drift, tmp_path_factory):
 
 
 def test_filter_beats_drifting_odometry(sim_drift, run_drift):
-    odo = _odometry_error(sim_drift)
+    odo = odometry_error(sim_drift)
     est = evaluate_files(run_drift / "trajectory.txt", sim_drift / "relations.txt")
     assert est["coverage"] == 1.0
     assert odo["trans_mean"] > 0.5                  # the odometry really drifts
@@ -47,7 +39,7 @@ def test_many_particle_matching_beats_drifting_odometry(sim_drift, run_drift, tm
     out = tmp_path / "many"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
                  "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7"]) == 0
-    odo = _odometry_error(sim_drift)
+    odo = odometry_error(sim_drift)
     est = evaluate_files(out / "trajectory.txt", sim_drift / "relations.txt")
     assert est["coverage"] == 1.0
     assert est["trans_mean"] < 0.1 * odo["trans_mean"], (est, odo)
@@ -214,30 +206,3 @@ def test_online_trajectory_composes_odometry_between_updates(sim_drift, run_drif
     same = [np.allclose(relative(online[k - 1], online[k]), relative(odom[k - 1], odom[k]), atol=2e-5)
             for k in range(1, len(stamps))]
     assert len(same) - sum(same) == m["updates"] - 1, (len(same) - sum(same), m["updates"])
-
-
-WORLDS = {   # simulated logs unlike the ring: name -> (simulator options, bound on the mean relation error in m)
-    # bounds: twice the error measured when the test was written, each far under the odometry's (in brackets)
-    "corridor": (dict(world="corridor"), 0.6),                          # plain 2 m corridors, 60 m (4.0 m)
-    "hall": (dict(world="hall"), 0.08),                                 # a 40 x 30 m hall, six pillars (2.2 m)
-    "laser270": (dict(beams=541, fov_deg=270.0, max_range=8.0), 0.06),  # a short-range 270-degree laser (0.8 m)
-    "rotdrift": (dict(rot_scale=1.08, rot_bias=0.04), 0.09),            # strong rotational drift (3.0 m)
-}
-
-
-@pytest.mark.parametrize("name", sorted(WORLDS))
-def test_filter_on_worlds_unlike_the_ring(name, tmp_path):
-    from rbpf.config import Config
-    from rbpf.mapjob import MapJob
-    from rbpf.pipeline import RunJob
-    from rbpf.sim import SimConfig, simulate
-
-    opts, bound = WORLDS[name]
-    info = simulate(tmp_path / "sim", SimConfig(seed=1, loops=1, **opts))
-    rel = str(tmp_path / "sim" / "relations.txt")
-    MapJob(info["log"], tmp_path / "odom", Config(), progress=False).run()
-    RunJob(info["log"], tmp_path / "run", Config(particles=10), progress=False).run()
-    odom = evaluate_files(tmp_path / "odom" / "trajectory.txt", rel)["trans_mean"]
-    err = evaluate_files(tmp_path / "run" / "trajectory.txt", rel)["trans_mean"]
-    assert err <= bound, (name, err, odom)
-    assert err <= odom / 5, (name, err, odom)

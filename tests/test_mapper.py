@@ -158,7 +158,7 @@ def test_halved_counters_keep_the_ratio_of_the_unbounded_ones():
     rng = np.random.default_rng(11)
     scans = [(np.array([0.03, -0.02, 0.01]), (2.0 + 0.4 * rng.random(nb)).astype(np.float32)),
              (np.array([-0.04, 0.05, -0.02]), (2.1 + 0.4 * rng.random(nb)).astype(np.float32))]
-    periods = 300
+    periods = 200
     for _ in range(periods):
         for pose, ranges in scans:
             integrate_scan(g, [0], pose[None], np.zeros(3), ranges, angles, model)

@@ -13,7 +13,7 @@ from rbpf.pipeline import RunJob
 from rbpf.prediction import ConstantVelocity
 
 from conftest import without_odometry
-from helpers import StopAt
+from helpers import StopAt, odometry_error
 
 
 @pytest.fixture(scope="module")
@@ -21,8 +21,7 @@ def bare(sim_drift, tmp_path_factory):
     """The drifting simulated log with its odometry removed, and the drifting odometry's own error."""
     d = tmp_path_factory.mktemp("bare")
     without_odometry(sim_drift / "sim.clf", d / "bare.clf")
-    assert main(["map", str(sim_drift / "sim.clf"), "--out", str(d / "wheel")]) == 0
-    return d, evaluate_files(d / "wheel" / "trajectory.txt", sim_drift / "relations.txt")
+    return d, odometry_error(sim_drift)
 
 
 def test_filter_without_odometry_maps_the_loop(sim_drift, bare, capsys):
