@@ -3,6 +3,7 @@ it measures from the log, whether the log has odometry at all, the sensor model 
 
 from __future__ import annotations
 
+import functools
 import os
 
 from rbpf.config import Config
@@ -59,11 +60,31 @@ def measured_lag(cfg: Config, log: str, skip_bad_lines: bool = False):
         return cfg, None
     if cfg.odometry not in ("wheel", "fused"):
         return cfg.replace(odomLag=0.0), None
+    import dataclasses
+
+    est = _lag_estimate(_identity(log), skip_bad_lines, tuple(sorted(cfg.source_options().items())), cfg.maxRange,
+                        cfg.maxUrange)
+    return cfg.replace(odomLag=est.seconds), dataclasses.replace(est)
+
+
+def _identity(log: str):
+    """(path, sizes, modification times) of a log file, or of the files of a bag folder."""
+    try:
+        files = [os.path.join(log, f) for f in sorted(os.listdir(log))] if os.path.isdir(log) else [log]
+        stats = [os.stat(f) for f in files]
+    except OSError:
+        return (log, None, None)
+    return (os.path.realpath(log), tuple(st.st_size for st in stats), tuple(st.st_mtime_ns for st in stats))
+
+
+@functools.lru_cache(maxsize=16)
+def _lag_estimate(key, skip_bad_lines, source_options, max_range, max_urange):
+    """The odometry lag of the log ``key`` = (path, size, modification time), measured once a process: a
+    second run on the same, unchanged log (the Python API's, a parameter sweep's) takes the same figure."""
     from rbpf import lag
 
-    est = lag.estimate(open_log(log, skip_bad_lines=skip_bad_lines, **cfg.source_options()), cfg.maxRange,
-                       cfg.maxUrange)
-    return cfg.replace(odomLag=est.seconds), est
+    reader = open_log(key[0], skip_bad_lines=skip_bad_lines, **dict(source_options))
+    return lag.estimate(reader, max_range, max_urange)
 
 
 def progress_bar(label, log, cfg, enabled):

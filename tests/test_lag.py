@@ -99,3 +99,29 @@ def test_filter_on_a_log_whose_odometry_runs_ahead(tmp_path):
     measured = evaluate_files(tmp_path / "measured" / "trajectory.txt", rel)["trans_mean"]
     as_logged = evaluate_files(tmp_path / "as_logged" / "trajectory.txt", rel)["trans_mean"]
     assert measured <= 0.08 and measured <= as_logged / 2, (measured, as_logged)
+
+
+def test_a_log_is_measured_once_a_process_until_it_changes(tmp_path, monkeypatch):
+    """A second run on the same log takes the first one's estimate; a log rewritten in place is measured
+    again."""
+    import os
+    import shutil
+
+    from rbpf.config import Config
+    from rbpf.prepare import _lag_estimate, measured_lag, sample_log_path
+
+    calls = []
+    real = lag.estimate
+    monkeypatch.setattr(lag, "estimate", lambda *a: calls.append(1) or real(*a))
+    _lag_estimate.cache_clear()
+    log = str(tmp_path / "sample.clf.gz")
+    shutil.copy(sample_log_path(), log)
+    cfg = Config(maxRange=50.0, maxUrange=30.0)
+    first, est = measured_lag(cfg, log)
+    again, est2 = measured_lag(cfg, log)
+    assert len(calls) == 1 and again == first and est2 == est and est2 is not est
+    measured_lag(cfg.replace(maxUrange=20.0), log)            # other ranges: other points matched
+    assert len(calls) == 2
+    st = os.stat(log)
+    os.utime(log, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert measured_lag(cfg, log)[1] == est and len(calls) == 3
