@@ -24,11 +24,25 @@ def bare(sim_drift, tmp_path_factory):
     return d, odometry_error(sim_drift)
 
 
-def test_filter_without_odometry_maps_the_loop(sim_drift, bare, capsys):
+@pytest.fixture(scope="module")
+def bare_run(bare):
+    """``rbpf run --odometry none`` on the bare log (5 particles, seed 1) and what it printed."""
+    import contextlib
+    import io
+
+    d, _ = bare
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["run", str(d / "bare.clf"), "--out", str(d / "run"), "--odometry", "none", "--particles", "5",
+                     "--seed", "1"]) == 0
+    return d / "run", err.getvalue()
+
+
+def test_filter_without_odometry_maps_the_loop(sim_drift, bare, bare_run, capsys):
     d, wheel = bare
-    assert main(["run", str(d / "bare.clf"), "--out", str(d / "run"), "--odometry", "none", "--particles", "10"]) == 0
-    assert "never moves" not in capsys.readouterr().err
-    est = evaluate_files(d / "run" / "trajectory.txt", sim_drift / "relations.txt")
+    run, printed = bare_run
+    assert "maxRange" in printed and "never moves" not in printed       # what it printed, and no such warning
+    est = evaluate_files(run / "trajectory.txt", sim_drift / "relations.txt")
     assert est["matched"] == wheel["matched"] > 0
     assert est["trans_mean"] < 0.05 and est["trans_mean"] < wheel["trans_mean"] / 10
     assert est["rot_mean"] < wheel["rot_mean"] / 5
@@ -39,12 +53,11 @@ def test_filter_without_odometry_maps_the_loop(sim_drift, bare, capsys):
     assert "use --odometry none" in capsys.readouterr().err
 
 
-def test_resume_without_odometry_equals_the_uninterrupted_run(bare, tmp_path):
-
+def test_resume_without_odometry_equals_the_uninterrupted_run(bare, bare_run, tmp_path):
     d, _ = bare
+    full, _ = bare_run
     cfg = Config(particles=5, odometry="none", seed=1)
-    full, part = tmp_path / "full", tmp_path / "part"
-    RunJob(str(d / "bare.clf"), full, cfg, progress=False).run()
+    part = tmp_path / "part"
     RunJob(str(d / "bare.clf"), part, cfg, progress=False, stop=StopAt(120), checkpoint_every=10).run()
     assert (part / "trajectory.txt").read_bytes() != (full / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
