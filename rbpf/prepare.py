@@ -3,6 +3,7 @@ it measures from the log, whether the log has odometry at all, the sensor model 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 
@@ -60,8 +61,6 @@ def measured_lag(cfg: Config, log: str, skip_bad_lines: bool = False):
         return cfg, None
     if cfg.odometry not in ("wheel", "fused"):
         return cfg.replace(odomLag=0.0), None
-    import dataclasses
-
     est = _lag_estimate(_identity(log), skip_bad_lines, tuple(sorted(cfg.source_options().items())), cfg.maxRange,
                         cfg.maxUrange)
     return cfg.replace(odomLag=est.seconds), dataclasses.replace(est)

@@ -13,6 +13,7 @@ Plain arrays in and out; nothing here knows the filter.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -61,6 +62,7 @@ def _likelihood(d, sigma):
     return np.round(255.0 * np.exp(-0.5 * (d / sigma) ** 2)).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=8)
 def _kernel(res, sigma):
     """The values of the cells round a point, (2r + 1) x (2r + 1), r the first whole number of cells at which
     the value is 0: no cell farther from every point than r cells (in x or in y) has a value above 0."""
@@ -68,7 +70,9 @@ def _kernel(res, sigma):
     while _likelihood(np.array([r * res]), sigma)[0] > 0:
         r += 1
     k = np.arange(-r, r + 1, dtype=np.int64)
-    return _likelihood(np.sqrt((k[:, None] ** 2 + k[None, :] ** 2).astype(np.float64)) * res, sigma)
+    kernel = _likelihood(np.sqrt((k[:, None] ** 2 + k[None, :] ** 2).astype(np.float64)) * res, sigma)
+    kernel.flags.writeable = False          # one array for every grid of these res and sigma
+    return kernel
 
 
 @njit(cache=True)

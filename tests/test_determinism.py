@@ -34,15 +34,19 @@ def _same(a, b):
 
 # One uninterrupted run of each log, in this process, that the tests below reproduce another way: with
 # another number of threads, resumed from a checkpoint, or with the log read again instead of kept.
-SAMPLE_ARGS = ["--particles", "10", "--seed", "4"]
-INTEL_ARGS = ["--particles", "10", "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "2"]
+SAMPLE = dict(particles=10, seed=4)
+INTEL = dict(particles=10, linearUpdate=0.5, angularUpdate=0.5, seed=2)
 
 
-def _config(args):
+def _config(params):
     from rbpf.config import Config
 
-    return Config(**{args[k].lstrip("-"): float(args[k + 1]) if "." in args[k + 1] else int(args[k + 1])
-                     for k in range(0, len(args), 2)})
+    return Config(**params)
+
+
+def _args(params):
+    """The same parameters as options of ``rbpf run``."""
+    return [a for k, v in params.items() for a in (f"--{k}", str(v))]
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +54,7 @@ def sample_run(tmp_path_factory):
     from rbpf.pipeline import RunJob
 
     out = tmp_path_factory.mktemp("sample_full")
-    RunJob(None, out, _config(SAMPLE_ARGS), progress=False).run()
+    RunJob(None, out, _config(SAMPLE), progress=False).run()
     return out
 
 
@@ -67,17 +71,17 @@ def intel_run(tmp_path_factory):
             if k >= 4000:
                 break
             g.write(line)
-    RunJob(str(head), d / "full", _config(INTEL_ARGS), progress=False).run()
+    RunJob(str(head), d / "full", _config(INTEL), progress=False).run()
     return head, d / "full"
 
 
 def test_threads_do_not_change_the_result_sample(sample_run, tmp_path):
-    _same(_run(None, tmp_path / "t", _other_threads(), SAMPLE_ARGS), sample_run)
+    _same(_run(None, tmp_path / "t", _other_threads(), _args(SAMPLE)), sample_run)
 
 
 def test_threads_do_not_change_the_result_intel_prefix(intel_run, tmp_path):
     head, full = intel_run
-    _same(_run(str(head), tmp_path / "t", _other_threads(), INTEL_ARGS), full)
+    _same(_run(str(head), tmp_path / "t", _other_threads(), _args(INTEL)), full)
 
 
 def test_resume_equals_uninterrupted_intel_prefix(intel_run, tmp_path):
@@ -86,7 +90,7 @@ def test_resume_equals_uninterrupted_intel_prefix(intel_run, tmp_path):
 
     head, full = intel_run
     part = tmp_path / "part"
-    RunJob(str(head), part, _config(INTEL_ARGS), progress=False, stop=StopAt(700), checkpoint_every=25).run()
+    RunJob(str(head), part, _config(INTEL), progress=False, stop=StopAt(700), checkpoint_every=25).run()
     assert main(["run", "--resume", str(part)]) == 0
     assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
 
@@ -96,7 +100,7 @@ def test_resume_equals_uninterrupted_sample(sample_run, tmp_path):
     from rbpf.pipeline import RunJob
 
     part = tmp_path / "part"
-    RunJob(None, part, _config(SAMPLE_ARGS), progress=False, stop=StopAt(150), checkpoint_every=10).run()
+    RunJob(None, part, _config(SAMPLE), progress=False, stop=StopAt(150), checkpoint_every=10).run()
     assert (part / "trajectory.txt").read_bytes() != (sample_run / "trajectory.txt").read_bytes()   # it did stop
     assert main(["run", "--resume", str(part)]) == 0
     _same(part, sample_run)
@@ -115,7 +119,7 @@ def test_kept_beams_equal_the_log_read_again(sample_run, tmp_path, monkeypatch):
     cache = S.ScanCache()
     cache.add(next(iter(open_log(sample_log_path()))))
     assert cache.full and not cache.items
-    RunJob(None, again, _config(SAMPLE_ARGS), progress=False).run()
+    RunJob(None, again, _config(SAMPLE), progress=False).run()
     _same(sample_run, again)
     assert (sample_run / "trajectory.online.txt").read_bytes() == (again / "trajectory.online.txt").read_bytes()
 

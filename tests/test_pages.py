@@ -42,7 +42,8 @@ def twice(a):
 
 
 import llvmlite
-out = {"first": float(twice(np.float64(1.5))), "llvmlite": llvmlite.__file__}       # LLVM has compiled something: its pages are resident
+out = {"first": float(twice(np.float64(1.5)))}       # LLVM has compiled something: its pages are resident
+out["llvmlite"] = llvmlite.__file__
 out["before"] = resident()
 pages = CompilerPages(regrowth=64 << 10)             # a small compile reads back less than the run's 4 MB
 out["dropped"] = pages.check()
