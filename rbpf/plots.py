@@ -80,14 +80,52 @@ def _draw_map(ax, prob, origin, resolution, limits=None):
     resolution = resolution * factor
     h, w = prob.shape
     extent = (origin[0], origin[0] + w * resolution, origin[1], origin[1] + h * resolution)
-    ax.imshow(trinary_image(prob), cmap="gray", vmin=0, vmax=255, extent=extent, interpolation="nearest")
-    ax.set_aspect("equal")
+    _raster(ax, np.repeat(trinary_image(prob)[:, :, None], 3, axis=2), extent)
     x0, x1, y0, y1 = limits if limits is not None else extent
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     return x1 - x0
+
+
+def _raster(ax, rgb, extent) -> None:
+    """An image under the axes' lines: ``rgb`` (H, W, 3) uint8, top row first, covering ``extent`` (x0, x1, y0,
+    y1) in data units. :func:`_save` paints it into the figure's pixels itself: matplotlib's own image path
+    keeps several float64 planes of the figure's size (about 190 MB for a 1560 x 1660 pixel figure, whatever
+    the map's size)."""
+    ax.set_aspect("equal")
+    ax.patch.set_alpha(0.0)                 # the axes drawn transparent over the picture
+    ax.figure.__dict__.setdefault("_rbpf_rasters", []).append((ax, np.ascontiguousarray(rgb, dtype=np.uint8),
+                                                                 tuple(float(v) for v in extent)))
+
+
+def _paint(rgba, rasters) -> np.ndarray:
+    """The figure's pixels ``rgba`` ((H, W, 4) uint8, top row first, straight alpha) over a white page with
+    each raster drawn into its axes (nearest cell at each pixel's centre): (H, W, 3) uint8."""
+    height = rgba.shape[0]
+    page = np.full(rgba.shape[:2] + (3,), 255, dtype=np.uint8)
+    for ax, img, (ex0, ex1, ey0, ey1) in rasters:
+        box = ax.get_window_extent()
+        c0, c1 = max(int(np.floor(box.x0)), 0), min(int(np.ceil(box.x1)), rgba.shape[1])
+        r0, r1 = max(height - int(np.ceil(box.y1)), 0), min(height - int(np.floor(box.y0)), height)
+        if c1 <= c0 or r1 <= r0:
+            continue
+        inv = ax.transData.inverted()
+        xs = inv.transform(np.stack([np.arange(c0, c1) + 0.5, np.full(c1 - c0, box.y0)], axis=1))[:, 0]
+        ys = inv.transform(np.stack([np.full(r1 - r0, box.x0), height - (np.arange(r0, r1) + 0.5)], axis=1))[:, 1]
+        h, w = img.shape[:2]
+        j = np.floor((xs - ex0) / (ex1 - ex0) * w).astype(np.int64)
+        i = np.floor((ey1 - ys) / (ey1 - ey0) * h).astype(np.int64)
+        cols, rows = np.nonzero((j >= 0) & (j < w))[0], np.nonzero((i >= 0) & (i < h))[0]
+        if cols.size and rows.size:
+            page[r0 + rows[:, None], c0 + cols[None, :]] = img[i[rows][:, None], j[cols][None, :]]
+    for r in range(0, height, 128):         # in bands of rows: a few MB of floats at a time
+        band = rgba[r:r + 128]
+        alpha = band[..., 3:].astype(np.float32) / 255.0
+        out = band[..., :3] * alpha + page[r:r + 128] * (1.0 - alpha)
+        page[r:r + 128] = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    return page
 
 
 def _scale_bar(ax, span):
@@ -100,10 +138,17 @@ def _scale_bar(ax, span):
 
 
 def _save(fig, path, dpi):
+    """The figure as a PNG at ``path``, its rasters (:func:`_raster`) painted under its lines."""
     import matplotlib.pyplot as plt
 
-    with atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=dpi)
+    from rbpf.outputs import write_png
+
+    rasters = fig.__dict__.pop("_rbpf_rasters", [])
+    fig.patch.set_alpha(0.0)
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    write_png(path, _paint(rgba, rasters))
     plt.close(fig)
 
 
@@ -169,14 +214,13 @@ def compare_figure(path, panels, overlay_rgb, extent, limits, colours) -> list:
         ax.set_title(title, fontsize=9)
         titles.append(title)
     ax = axes.flat[len(panels)]
-    ax.imshow(overlay_rgb[::-1], extent=extent, interpolation="nearest")
+    _raster(ax, overlay_rgb[::-1], extent)
     for name, _, _, _, xy, _ in panels:
         xy = np.asarray(xy)
         if xy.shape[0]:
             ax.plot(xy[:, 0], xy[:, 1], color=colours[name], lw=0.5)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(handles=[Line2D([], [], color=colours[p[0]], lw=3, label=f"{p[0]} walls and path") for p in panels],
