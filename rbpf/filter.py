@@ -227,12 +227,16 @@ class ParticleFilter:
         if idx.shape[0] != self._all.shape[0]:
             self._all = np.arange(idx.shape[0], dtype=np.int64)
 
+    def drop_maps(self) -> None:
+        """The particles' maps dropped, their memory handed back (a :meth:`restart` replaces them)."""
+        self.tiles_peak_before = max(self.tiles_peak_before, self.grids.peak_in_use)
+        self.grids.discard()
+
     def restart(self, scans: np.ndarray, poses: np.ndarray, grid: GridSet) -> None:
         """Every particle on one path (update scan indices ``scans``, ``poses``) and one map ``grid`` (a
         GridSet of one map, shared copy-on-write), at the path's last pose, weights even: the online loop
         closure's corrected hypothesis replacing the particles' (rbpf.onlineloops)."""
-        self.tiles_peak_before = max(self.tiles_peak_before, self.grids.peak_in_use)
-        self.grids.discard()
+        self.drop_maps()
         grid.fork(np.zeros(self.n, dtype=np.int64))
         self.grids = grid
         tree = PathTree()

@@ -257,13 +257,13 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     (the start's thick walls would otherwise set the return probability); ``l0`` from the start's share of
     occupied cells where not given."""
     h, w = prob.shape
-    observed = np.isfinite(prob)
-    start = observed & (np.nan_to_num(prob, nan=0.0) > occupied)
+    with np.errstate(invalid="ignore"):
+        start = prob > occupied                # NaN (unobserved) compares False
     cj, ci, off, inc_cand, inc_d = _candidates(start, origin, res, rays)
     occ = start[cj, ci].astype(np.uint8)
     nb = rays.ox.shape[0]
     if l0 is None:
-        share = min(max(start.sum() / max(observed.sum(), 1), 1e-3), 0.5)
+        share = min(max(start.sum() / max(np.count_nonzero(np.isfinite(prob)), 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
     rows = np.zeros((nb, ROW))
     rows[:, Z] = rays.z

@@ -33,11 +33,15 @@ def build(grids, scans, poses, cfg) -> Built:
     prob, origin = dense_map(grids, 0)
     rays = collect_rays(scans, np.asarray(poses, dtype=np.float64), cfg.maxRange, cfg.maxUrange)
     fm = forward_map(prob, origin, cfg.delta, rays, cfg.maxUrange)
-    inverse_occ = np.isfinite(prob) & (np.nan_to_num(prob, nan=0.0) > OCCUPIED_THRESH)
-    # free: where the inverse map calls the cell free, or its wall the forward map takes away; the rest
-    # (never seen, crossed only by no-return rays past a wall, or little evidence either way) stays unknown
-    free = (np.nan_to_num(prob, nan=0.5) < FREE_THRESH) | inverse_occ
-    out = np.where(fm.occ, 1.0, np.where(free, 0.0, np.nan)).astype(np.float32)
+    with np.errstate(invalid="ignore"):           # NaN (never observed) compares False: neither
+        inverse_occ = prob > OCCUPIED_THRESH
+        # free: where the inverse map calls the cell free, or its wall the forward map takes away; the rest
+        # (never seen, crossed only by no-return rays past a wall, or little evidence either way) stays
+        # unknown. Set in place: no temporary map of floats
+        out = np.full(prob.shape, np.nan, dtype=np.float32)
+        out[prob < FREE_THRESH] = 0.0
+    out[inverse_occ] = 0.0
+    out[fm.occ] = 1.0
     m = fm.model
     info = {
         "beam_model": {"w_hit": m.w_hit, "w_short": m.w_short, "w_max": m.w_max, "w_rand": m.w_rand,

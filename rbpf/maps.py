@@ -21,25 +21,28 @@ def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
         return np.full((1, 1), np.nan, dtype=np.float32), (0.0, 0.0)
     i0, j0, i1, j1 = (int(v) for v in ext)
     w, h = i1 - i0, j1 - j0
+    counting = model == "counting" or not grids.log_odds
     visits = grids.window(k, i0, j0, w, h, VISITS)
-    if model == "counting" or not grids.log_odds:
-        hits = grids.window(k, i0, j0, w, h, HITS)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            prob = hits / visits
+    seen = visits > 0
+    # crop to the observed cells first (their bounds from the rows and columns that hold any, not from the
+    # index of every observed cell: two int64 per cell on a map of tens of millions of cells)
+    rows, cols = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+    if rows.size:
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        i, j = i0 + c0, j0 + r0
     else:
-        lo = grids.window(k, i0, j0, w, h, LO)
-        prob = probability(lo)
-    prob = prob.astype(np.float32)
-    prob[visits <= 0] = np.nan
-    # crop to the observed cells
-    obs = np.nonzero(visits > 0)
-    if obs[0].size:
-        r0, r1 = obs[0].min(), obs[0].max() + 1
-        c0, c1 = obs[1].min(), obs[1].max() + 1
-        prob = prob[r0:r1, c0:c1]
-        i0 += c0
-        j0 += r0
-    return prob, (i0 * grids.resolution, j0 * grids.resolution)
+        i, j, r0, r1, c0, c1 = i0, j0, 0, h, 0, w
+    seen = seen[r0:r1, c0:c1].copy()         # copies: the whole window's arrays go
+    visits = visits[r0:r1, c0:c1].copy() if counting else None
+    if counting:
+        hits = grids.window(k, i, j, c1 - c0, r1 - r0, HITS)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            prob = np.divide(hits, visits, out=hits)
+    else:
+        prob = grids.window(k, i, j, c1 - c0, r1 - r0, LO)
+        probability(prob, out=prob)
+    prob[~seen] = np.nan
+    return prob, (i * grids.resolution, j * grids.resolution)
 
 
 def map_quality(prob: np.ndarray, occupied=OCCUPIED_THRESH, free=FREE_THRESH) -> dict:

@@ -175,6 +175,12 @@ class OnlineCloser(LoopCloser):
             self.resweeps += 1
         return self.graph.poses.copy()
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the submaps kept built and of the nodes' points."""
+        kept = sum(p.levels.nbytes for p in self._cache.values() if p is not None)
+        return kept + sum(p.nbytes for p in self.points)
+
     def summary(self) -> dict:
         return {"closures": len(self.closures), "tried": self.tried, "recalled": self.recalled,
                 "rejected": self.rejected, "applied": self.applied, "resweeps": self.resweeps}
@@ -203,6 +209,10 @@ class FilterLoops:
             return self.summary_kept
         return {**self.closer.summary(), "checks": self.checks}
 
+    @property
+    def nbytes(self) -> int:
+        return 0 if self.closer is None else self.closer.nbytes
+
     def release(self) -> None:
         """The filter is done: keep the counts of the summary, free the closer's graph, points and submaps."""
         self.summary_kept = self.summary()
@@ -228,6 +238,7 @@ class FilterLoops:
         if fixed is not None:
             from rbpf.finalmap import map_along
 
+            pf.drop_maps()        # replaced by the corrected map: their memory back before it is built
             grid = map_along([self.scans[int(k)] for k in scan_idx], self.cfg, fixed, log_odds=False)
             pf.restart(scan_idx, fixed, grid)
         self.seconds += time.perf_counter() - t0

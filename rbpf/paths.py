@@ -29,6 +29,11 @@ class PathTree:
         p[:self.size] = self.pose[:self.size]
         self.pose = p
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the tree's arrays (their capacity)."""
+        return self.parent.nbytes + self.pose.nbytes + self.scan.nbytes
+
     def extend(self, parents: np.ndarray, poses: np.ndarray, scan_index: int) -> np.ndarray:
         """New nodes, one per particle, children of ``parents`` (-1 for roots); returns their ids."""
         n = parents.shape[0]

@@ -9,6 +9,7 @@ import numpy as np
 
 from rbpf.config import Config
 from rbpf.errors import InputError
+from rbpf.memory import MemoryLog
 from rbpf.finalmap import compose_trajectory, final_map, map_along, refine_trajectory
 from rbpf.pages import CompilerPages
 from rbpf.prediction import ConstantVelocity, Gate, OdometryJumps
@@ -76,6 +77,7 @@ class RunJob:
         self.interrupted = None
         self.online = None
         self.online_note = None
+        self.memory = MemoryLog()
 
     def run(self) -> dict:
         from rbpf.outputs import output_dir
@@ -99,6 +101,7 @@ class RunJob:
         t_lag = time.perf_counter()
         self.cfg, self.lag = measured_lag(self.cfg, self.log, self.skip_bad_lines)
         t_lag = time.perf_counter() - t_lag
+        self.memory.mark("prepare")
         try:
             state = self._filter()
             t1 = time.perf_counter()
@@ -110,6 +113,8 @@ class RunJob:
             self.viz.close()
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["stages_s"]["outputs"] = time.perf_counter() - t1
+        self.memory.mark("written")
+        metrics["memory"] = self.memory.as_dict()
         from rbpf.outputs import write_json
 
         write_json(os.path.join(self.out_dir, "metrics.json"), metrics)
@@ -228,6 +233,9 @@ class RunJob:
         bar.update(last_k + 1)
         bar.close()
         pf.times["read"] = t_read
+        self.memory.mark("filter", particle_maps_allocated=pf.grids.pool.nbytes + pf.grids.lo.nbytes,
+                         particle_maps_in_use=pf.grids.nbytes_in_use(), scan_store=cache.nbytes,
+                         path_tree=pf.tree.nbytes, loop_closer=None if online is None else online.nbytes)
         if online is not None:
             pf.times["loops_online"] = online.seconds
             online.release()           # its graph, points and local maps: the final map takes their memory
@@ -302,6 +310,7 @@ class RunJob:
             traj = compose_trajectory(upd_scans, upd_poses, st["odom"])
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["loops"] = time.perf_counter() - t0
+            self.memory.mark("loops")
         # the particles' maps are done with (the viewer's last frame reads the paths, not the maps): their memory
         # goes back before the final map and the refinement take theirs
         pf.grids.discard()
@@ -315,11 +324,14 @@ class RunJob:
             built = build(grids, upd_scans_read(), upd_poses, cfg)
             restate(grids, built)
         pf.times["final_map"] = time.perf_counter() - t0
+        self.memory.mark("final_map", cells=grids.pool.nbytes + grids.lo.nbytes,
+                         rays=None if built is None else sum(a.nbytes for a in built.rays))
         if cfg.refineScans:
             t1 = time.perf_counter()
             traj = self._refine(grids, upd_scans_read(), upd_scans, traj, st)
             write_trajectory(self.out_dir, st["stamps"], traj)
             pf.times["refine"] = time.perf_counter() - t1
+            self.memory.mark("refine")
         prob, origin = crop_to_evidence(*((built.prob, built.origin) if built else dense_map(grids, 0)), cfg.delta)
         info = write_map(self.out_dir, prob, origin, cfg.delta)
         forward = None

@@ -170,3 +170,37 @@ def test_fork_in_place_equals_fork_by_copy(seed):
     assert np.all(g.ref[free] == 0) and np.unique(free).size == free.size == g.capacity - g.tiles_in_use
     for k in range(n):
         np.testing.assert_array_equal(g.window(k, -80, -80, 160, 160, channel=1), maps[k])
+
+
+@pytest.mark.parametrize("log_odds", [True, False])
+def test_dense_map_equals_the_cells_read_one_by_one(log_odds):
+    """dense_map against a slow reference: every cell of the tiles' extent read through window() one at a
+    time, p = 1 - 1 / (1 + exp(l)) (or hits / visits), NaN where never visited, then cut to the visited
+    cells' bounding box."""
+    from rbpf.grid import HITS, LO, VISITS
+    from rbpf.maps import dense_map
+
+    g = GridSet(1, 0.1, tile_shift=3, log_odds=log_odds)
+    r, a = _scan()
+    r[::7] = 25.0                                        # no-returns: rays cut at max_urange, partial tiles
+    for pose in ([0.0, 0.0, 0.0], [1.3, -0.4, 0.7], [-2.1, 0.9, 2.0]):
+        integrate_scan(g, [0], np.array([pose]), np.zeros(3), r, a, MODEL)
+    i0, j0, i1, j1 = g.extent_cells(0)
+    ref = np.full((j1 - j0, i1 - i0), np.nan)
+    for j in range(j0, j1):
+        for i in range(i0, i1):
+            v = g.window(0, i, j, 1, 1, VISITS)[0, 0]
+            if v > 0:
+                if log_odds:
+                    lo = float(g.window(0, i, j, 1, 1, LO)[0, 0])
+                    ref[j - j0, i - i0] = 1.0 - 1.0 / (1.0 + math.exp(lo))
+                else:
+                    ref[j - j0, i - i0] = g.window(0, i, j, 1, 1, HITS)[0, 0] / v
+    rows = np.flatnonzero(np.isfinite(ref).any(axis=1))
+    cols = np.flatnonzero(np.isfinite(ref).any(axis=0))
+    ref = ref[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    prob, origin = dense_map(g, 0)
+    assert prob.dtype == np.float32 and prob.shape == ref.shape
+    assert origin == pytest.approx(((i0 + cols[0]) * 0.1, (j0 + rows[0]) * 0.1))
+    np.testing.assert_array_equal(np.isnan(prob), np.isnan(ref))
+    np.testing.assert_allclose(prob[np.isfinite(prob)], ref[np.isfinite(ref)], rtol=0, atol=1e-6)
