@@ -8,6 +8,7 @@ its table in docs/bench/JOB.json with the date, the commit, the machine and the 
     python scripts/bench.py accuracy --record [--only intel fr079 killian ...] [--seeds 0 1 2]
     python scripts/bench.py speed --record [LOG] [--particles 30 300]
     python scripts/bench.py worlds --record
+    python scripts/bench.py memory --record [--only intel killian ...]
     python scripts/bench.py render
 
 The public logs are read from ../shared/datasets (or --datasets DIR). `speed` alone can compare
@@ -69,7 +70,16 @@ INTRO = {
         "the share of hits' end points in occupied cells, and the log-likelihood of all beams under each map "
         "(the fitted beam model)."),
 }
-ORDER = ("accuracy", "speed", "worlds")
+    "memory": (
+        "Where the memory of one `rbpf run` goes (30 particles, `--linearUpdate 0.5 --angularUpdate 0.5 --seed 0`, "
+        "one whole process a log): metrics.json's `memory`, the process's resident set at the end of each stage "
+        "and its peak so far (the stage whose row first shows a peak is where it was reached), beside the bytes "
+        "the run's own structures hold then: the particles' tile pool (allocated, and in use at the filter's "
+        "end), the scans kept for the final map, the path tree, the online loop closer's submaps and points; the "
+        "final map's cells and the forward model's rays. The first row is the process before the filter: "
+        "Python, numpy, scipy, numba and the loaded kernels."),
+}
+ORDER = ("accuracy", "speed", "memory", "worlds")
 STARTED_ON = "unknown"
 
 
@@ -229,7 +239,7 @@ m = RunJob(args["log"], args["out"], cfg, progress=False, release_compiler_pages
 out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "import_s": t_import,
        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
        "scans": m["scans"], "updates": m["updates"], "resamplings": m["resamplings"],
-       "stages_s": m["stages_s"], "maps_mb_peak": m["maps_mb_peak"]}
+       "stages_s": m["stages_s"], "maps_mb_peak": m["maps_mb_peak"], "memory": m.get("memory")}
 if args.get("relations"):
     from rbpf.accuracy import evaluate_files
     out["eval"] = evaluate_files(os.path.join(args["out"], "trajectory.txt"), args["relations"])
@@ -335,6 +345,41 @@ def speed(a) -> int:
     return 0
 
 
+# ---- memory ------------------------------------------------------------------------------------------
+MEMORY_LOGS = ("intel", "killian")
+HELD = (("particle_maps_allocated_mb", "particle maps (allocated)"), ("particle_maps_in_use_mb", "in use"),
+        ("scan_store_mb", "kept scans"), ("loop_closer_mb", "loop closer"), ("cells_mb", "final map cells"),
+        ("rays_mb", "rays"))
+
+
+def memory(a) -> int:
+    data = ROOT / a.datasets
+    tables = []
+    with tempfile.TemporaryDirectory() as tmp:
+        from rbpf.prepare import sample_log_path
+
+        run_child(sample_log_path(), os.path.join(tmp, "warmup"), {"particles": 2})
+        for name in a.only or MEMORY_LOGS:
+            log = data / LOGS[name][0]
+            if not log.exists():
+                print(f"bench: {log} is absent; {name} skipped", file=sys.stderr)
+                continue
+            config = {"particles": 30, "linearUpdate": 0.5, "angularUpdate": 0.5, "seed": 0}
+            r = run_child(log, os.path.join(tmp, name), config)
+            rows = [["stage", "resident", "peak so far", *(h for _, h in HELD)]]
+            for stage, m in (r["memory"] or {}).items():
+                rows.append([stage, f"{m['resident_mb']:.0f} MB", f"{m['peak_so_far_mb']:.0f} MB",
+                             *(f"{m[k]:.1f} MB" if k in m else "" for k, _ in HELD)])
+            rows.append(["process peak", "", f"**{r['peak_rss_mb']:.0f} MB**", *([""] * len(HELD))])
+            tables.append({"title": f"{LOG_TITLES[name]}: {r['wall_s']:.0f} s wall, {r['cpu_s']:.0f} s CPU",
+                           "rows": rows})
+            print(name, json.dumps(r["memory"]), f"peak {r['peak_rss_mb']:.0f} MB", flush=True)
+    if a.record and tables:
+        cmd = "python scripts/bench.py memory --record" + (" --only " + " ".join(a.only) if a.only else "")
+        record("memory", cmd, tables)
+    return 0
+
+
 # ---- worlds ------------------------------------------------------------------------------------------
 def worlds(a) -> int:
     sys.path.insert(0, str(ROOT / "scripts"))
@@ -356,6 +401,7 @@ def main(argv=None) -> int:
     jobs = {}
     for name, fn, help_ in (("accuracy", accuracy, "the error on the public logs' relations"),
                             ("speed", speed, "time, CPU and memory for a list of particle counts"),
+                            ("memory", memory, "where a run's memory goes, stage by stage"),
                             ("worlds", worlds, "the known-pose maps of simulated worlds")):
         p = sub.add_parser(name, help=help_)
         p.add_argument("--record", action="store_true", help="keep the table in docs/bench and render the page")
@@ -365,6 +411,7 @@ def main(argv=None) -> int:
     acc = sub.choices["accuracy"]
     acc.add_argument("--only", nargs="+", choices=list(LOGS), help="these logs only")
     acc.add_argument("--seeds", type=int, nargs="+", help="these seeds instead of each log's own")
+    sub.choices["memory"].add_argument("--only", nargs="+", choices=list(LOGS), help="these logs only")
     sp = sub.choices["speed"]
     sp.add_argument("log", nargs="?", help="default: Intel from --datasets, with its relations")
     sp.add_argument("--particles", type=int, nargs="+", default=[30, 300])
