@@ -256,14 +256,22 @@ def forward_map(prob, origin, res, rays: Rays, max_urange, occupied=0.65, model=
     fitted to the start, the map optimised, the model fitted again to that map and the map optimised once more
     (the start's thick walls would otherwise set the return probability); ``l0`` from the start's share of
     occupied cells where not given."""
-    h, w = prob.shape
     with np.errstate(invalid="ignore"):
         start = prob > occupied                # NaN (unobserved) compares False
+    return forward_map_from(start, np.count_nonzero(np.isfinite(prob)), origin, res, rays, max_urange, model, l0,
+                            max_sweeps)
+
+
+def forward_map_from(start, observed: int, origin, res, rays: Rays, max_urange, model=None, l0=None,
+                     max_sweeps=MAX_SWEEPS) -> ForwardMap:
+    """:func:`forward_map` from its start alone: ``start`` (H, W) bool, the inverse map's occupied cells (not
+    changed), and ``observed``, the number of its observed cells; the caller need not hold the map of floats."""
+    h, w = start.shape
     cj, ci, off, inc_cand, inc_d = _candidates(start, origin, res, rays)
     occ = start[cj, ci].astype(np.uint8)
     nb = rays.ox.shape[0]
     if l0 is None:
-        share = min(max(start.sum() / max(np.count_nonzero(np.isfinite(prob)), 1), 1e-3), 0.5)
+        share = min(max(start.sum() / max(observed, 1), 1e-3), 0.5)
         l0 = math.log(share / (1.0 - share))
     rows = np.zeros((nb, ROW))
     rows[:, Z] = rays.z

@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from rbpf.forward import ForwardMap, Rays, collect_rays, forward_map
+from rbpf.forward import ForwardMap, Rays, collect_rays, forward_map_from
 from rbpf.occupancy import FREE_THRESH, OCCUPIED_THRESH
 from scanmatch.tiles import HITS, MX, MY, STATE
 
@@ -31,16 +31,20 @@ def build(grids, scans, poses, cfg) -> Built:
 
     t0 = time.perf_counter()
     prob, origin = dense_map(grids, 0)
-    rays = collect_rays(scans, np.asarray(poses, dtype=np.float64), cfg.maxRange, cfg.maxUrange)
-    fm = forward_map(prob, origin, cfg.delta, rays, cfg.maxUrange)
     with np.errstate(invalid="ignore"):           # NaN (never observed) compares False: neither
         inverse_occ = prob > OCCUPIED_THRESH
         # free: where the inverse map calls the cell free, or its wall the forward map takes away; the rest
-        # (never seen, crossed only by no-return rays past a wall, or little evidence either way) stays
-        # unknown. Set in place: no temporary map of floats
-        out = np.full(prob.shape, np.nan, dtype=np.float32)
-        out[prob < FREE_THRESH] = 0.0
-    out[inverse_occ] = 0.0
+        # (never seen, crossed only by no-return rays past a wall, or little evidence either way) stays unknown
+        free = prob < FREE_THRESH
+    free |= inverse_occ
+    observed = int(np.count_nonzero(np.isfinite(prob)))
+    shape = prob.shape
+    del prob                                      # the map of floats goes before the forward map's index is made
+    rays = collect_rays(scans, np.asarray(poses, dtype=np.float64), cfg.maxRange, cfg.maxUrange)
+    fm = forward_map_from(inverse_occ, observed, origin, cfg.delta, rays, cfg.maxUrange)
+    out = np.full(shape, np.nan, dtype=np.float32)
+    out[free] = 0.0
+    del free
     out[fm.occ] = 1.0
     m = fm.model
     info = {

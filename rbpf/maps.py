@@ -45,19 +45,33 @@ def dense_map(grids: GridSet, k: int = 0, model: str = "logodds", bounds=None):
     return prob, (i * grids.resolution, j * grids.resolution)
 
 
+QUALITY_CHUNK = 1 << 20     # cells a step of map_quality
+
+
 def map_quality(prob: np.ndarray, occupied=OCCUPIED_THRESH, free=FREE_THRESH) -> dict:
-    """Share of observed cells that are confidently occupied / free, and the mean cell entropy (bits)."""
-    known = prob[np.isfinite(prob)]
-    if known.size == 0:
+    """Share of observed cells that are confidently occupied / free, and the mean cell entropy (bits); in
+    chunks of cells, so that a map of tens of millions of cells costs no float64 copies of itself."""
+    flat = prob.reshape(-1) if prob.flags.c_contiguous else np.ascontiguousarray(prob).reshape(-1)
+    n = n_occ = n_free = n_conf = 0
+    ent = 0.0
+    for a in range(0, flat.size, QUALITY_CHUNK):
+        chunk = flat[a:a + QUALITY_CHUNK]
+        known = chunk[np.isfinite(chunk)]
+        p = np.clip(known.astype(np.float64), 1e-6, 1 - 1e-6)
+        ent += float(np.sum(-(p * np.log2(p) + (1 - p) * np.log2(1 - p))))
+        occ, free_ = known > occupied, known < free
+        n += known.size
+        n_occ += int(occ.sum())
+        n_free += int(free_.sum())
+        n_conf += int((occ | free_).sum())
+    if n == 0:
         return {"observed_cells": 0}
-    p = np.clip(known.astype(np.float64), 1e-6, 1 - 1e-6)
-    ent = -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
     return {
-        "observed_cells": int(known.size),
-        "occupied_fraction": float(np.mean(known > occupied)),
-        "free_fraction": float(np.mean(known < free)),
-        "confident_fraction": float(np.mean((known > occupied) | (known < free))),
-        "mean_entropy_bits": float(ent.mean()),
+        "observed_cells": int(n),
+        "occupied_fraction": n_occ / n,
+        "free_fraction": n_free / n,
+        "confident_fraction": n_conf / n,
+        "mean_entropy_bits": ent / n,
     }
 
 

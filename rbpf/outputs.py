@@ -169,7 +169,7 @@ def write_map(out_dir, prob: np.ndarray, origin_xy, resolution: float, name: str
         f.write(b"P5\n# rbpf occupancy map\n%d %d\n255\n" % (w, h))
         f.write(img.tobytes())
     write_png(os.path.join(out_dir, f"{name}.png"), img)
-    write_npy(os.path.join(out_dir, f"{name}.npy"), prob.astype(np.float32))
+    write_npy(os.path.join(out_dir, f"{name}.npy"), np.asarray(prob, dtype=np.float32))   # no copy of a float32 map
     yaml = (f"image: {name}.pgm\nresolution: {resolution:.6f}\n"
             f"origin: [{origin_xy[0]:.6f}, {origin_xy[1]:.6f}, 0.000000]\n"
             f"mode: trinary\nnegate: 0\noccupied_thresh: {OCCUPIED_THRESH}\nfree_thresh: {FREE_THRESH}\n"

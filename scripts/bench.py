@@ -69,7 +69,6 @@ INTRO = {
         "and from the forward sensor model, the walls found within one cell of the truth (precision / recall), "
         "the share of hits' end points in occupied cells, and the log-likelihood of all beams under each map "
         "(the fitted beam model)."),
-}
     "memory": (
         "Where the memory of one `rbpf run` goes (30 particles, `--linearUpdate 0.5 --angularUpdate 0.5 --seed 0`, "
         "one whole process a log): metrics.json's `memory`, the process's resident set at the end of each stage "
@@ -365,13 +364,14 @@ def memory(a) -> int:
                 print(f"bench: {log} is absent; {name} skipped", file=sys.stderr)
                 continue
             config = {"particles": 30, "linearUpdate": 0.5, "angularUpdate": 0.5, "seed": 0}
-            r = run_child(log, os.path.join(tmp, name), config)
+            r = run_child(log, os.path.join(tmp, name), config, str(data / LOGS[name][1]) if LOGS[name][1] else None)
             rows = [["stage", "resident", "peak so far", *(h for _, h in HELD)]]
             for stage, m in (r["memory"] or {}).items():
                 rows.append([stage, f"{m['resident_mb']:.0f} MB", f"{m['peak_so_far_mb']:.0f} MB",
                              *(f"{m[k]:.1f} MB" if k in m else "" for k, _ in HELD)])
             rows.append(["process peak", "", f"**{r['peak_rss_mb']:.0f} MB**", *([""] * len(HELD))])
-            tables.append({"title": f"{LOG_TITLES[name]}: {r['wall_s']:.0f} s wall, {r['cpu_s']:.0f} s CPU",
+            err = f", `trajectory.txt` {_err(r['eval'])}" if r.get("eval") else ""
+            tables.append({"title": f"{LOG_TITLES[name]}: {r['wall_s']:.0f} s wall, {r['cpu_s']:.0f} s CPU{err}",
                            "rows": rows})
             print(name, json.dumps(r["memory"]), f"peak {r['peak_rss_mb']:.0f} MB", flush=True)
     if a.record and tables:

@@ -204,3 +204,30 @@ def test_dense_map_equals_the_cells_read_one_by_one(log_odds):
     assert origin == pytest.approx(((i0 + cols[0]) * 0.1, (j0 + rows[0]) * 0.1))
     np.testing.assert_array_equal(np.isnan(prob), np.isnan(ref))
     np.testing.assert_allclose(prob[np.isfinite(prob)], ref[np.isfinite(ref)], rtol=0, atol=1e-6)
+
+
+def test_map_quality_in_chunks_equals_the_whole_map_at_once(monkeypatch):
+    """map_quality steps through the map in chunks: the same figures as the formulas over every cell at once."""
+    from rbpf import maps
+
+    rng = np.random.default_rng(5)
+    prob = rng.random((301, 257)).astype(np.float32)
+    prob[rng.random(prob.shape) < 0.3] = np.nan
+    prob[:7] = 0.999
+    known = prob[np.isfinite(prob)].astype(np.float64)
+    p = np.clip(known, 1e-6, 1 - 1e-6)
+    ent = -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
+    monkeypatch.setattr(maps, "QUALITY_CHUNK", 1000)
+    q = maps.map_quality(prob[3:, 5:])        # a view that is not contiguous, as the cropped maps are
+    sub = prob[3:, 5:]
+    ks = sub[np.isfinite(sub)].astype(np.float64)
+    ps = np.clip(ks, 1e-6, 1 - 1e-6)
+    assert q["observed_cells"] == ks.size
+    assert q["occupied_fraction"] == pytest.approx(np.mean(ks > 0.65), abs=1e-15)
+    assert q["free_fraction"] == pytest.approx(np.mean(ks < 0.196), abs=1e-15)
+    assert q["confident_fraction"] == pytest.approx(np.mean((ks > 0.65) | (ks < 0.196)), abs=1e-15)
+    assert q["mean_entropy_bits"] == pytest.approx(np.mean(-(ps * np.log2(ps) + (1 - ps) * np.log2(1 - ps))),
+                                                   rel=1e-12)
+    whole = maps.map_quality(prob)
+    assert whole["observed_cells"] == known.size
+    assert whole["mean_entropy_bits"] == pytest.approx(ent.mean(), rel=1e-12)
