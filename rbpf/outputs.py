@@ -141,13 +141,20 @@ def _png_bytes(img: np.ndarray, level: int = 6) -> bytes:
     """A PNG (8-bit grey, or RGB when img has 3 channels) made with zlib alone."""
     h, w = img.shape[:2]
     colour = 2 if img.ndim == 3 else 0
-    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(h))
+    # the rows (each behind its filter byte 0) compressed in bands: no uncompressed copy of the whole image
+    z = zlib.compressobj(level)
+    parts = []
+    for r in range(0, h, 256):
+        band = np.ascontiguousarray(img[r:r + 256]).reshape(min(256, h - r), -1)
+        parts.append(z.compress(np.concatenate([np.zeros((band.shape[0], 1), np.uint8), band], axis=1).tobytes()))
+    parts.append(z.flush())
+    data = b"".join(parts)
 
-    def chunk(tag, data):
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+    def chunk(tag, body):
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
 
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, level)) + chunk(b"IEND", b""))
+            + chunk(b"IDAT", data) + chunk(b"IEND", b""))
 
 
 def write_png(path, img: np.ndarray) -> None:

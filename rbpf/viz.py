@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 TIMELINE_SCAN = "scan"
 TIMELINE_TIME = "time"
@@ -61,13 +62,22 @@ def downsample_max(prob: np.ndarray, factor: int) -> np.ndarray:
     if factor <= 1:
         return prob
     h, w = prob.shape
-    hh, ww = -(-h // factor) * factor, -(-w // factor) * factor
-    pad = np.full((hh, ww), np.nan, dtype=np.float32)
-    pad[:h, :w] = prob
-    blocks = pad.reshape(hh // factor, factor, ww // factor, factor)
-    with np.errstate(invalid="ignore"):
-        out = np.fmax.reduce(np.fmax.reduce(blocks, axis=3), axis=1)
-    return out.astype(np.float32)
+    out = np.full((-(-h // factor), -(-w // factor)), np.nan, dtype=np.float32)
+    _block_max(prob, int(factor), out)
+    return out
+
+
+@njit(cache=True)
+def _block_max(prob, f, out):
+    """out[i // f, j // f] = the largest non-NaN prob[i, j] of each block (one pass, no copy of the map)."""
+    h, w = prob.shape
+    for i in range(h):
+        for j in range(w):
+            v = prob[i, j]
+            if not np.isnan(v):
+                o = out[i // f, j // f]
+                if np.isnan(o) or v > o:
+                    out[i // f, j // f] = v
 
 
 def map_png(prob: np.ndarray, max_px: int):

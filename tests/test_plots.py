@@ -68,3 +68,15 @@ def test_a_large_map_costs_no_figure_sized_float_planes(tmp_path):
     top = np.nonzero(col < 10)[0]
     bottom = np.nonzero(col > 250)[0]
     assert np.median(top) < np.median(bottom)   # occupied is the upper half (row 0 of the PNG at the top)
+
+
+def test_png_written_in_bands_decodes_to_the_image():
+    """The PNG writer compresses the rows in bands of 256: grey and RGB images of one, several and a partial
+    band decode to themselves."""
+    from rbpf.outputs import _png_bytes
+
+    rng = np.random.default_rng(0)
+    for shape in [(1, 1), (256, 9), (513, 400), (600, 50, 3)]:
+        img = rng.integers(0, 256, size=shape, dtype=np.uint8)
+        back = decode_png(_png_bytes(img))
+        assert back.shape == img.shape and np.array_equal(back, img), shape

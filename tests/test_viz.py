@@ -171,10 +171,13 @@ def test_blueprint_is_saved(recorded):
     assert rc.RrdReader(str(recorded[3])).blueprints()
 
 
-def test_downsample_max_against_loops():
+@pytest.mark.parametrize("view", [False, True])
+def test_downsample_max_against_loops(view):
     rng = np.random.default_rng(1)
-    p = rng.random((23, 17)).astype(np.float32)
+    p = rng.random((25, 20)).astype(np.float32)
     p[rng.random(p.shape) < 0.3] = np.nan
+    p = p[2:, 3:] if view else p[:23, :17].copy()   # a cropped map is a view, not contiguous
+    p[4:8, 4:8] = np.nan                         # a block never observed
     f = 4
     out = downsample_max(p, f)
     assert out.shape == (6, 5)
