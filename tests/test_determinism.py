@@ -100,8 +100,10 @@ def test_resume_equals_uninterrupted_sample(sample_run, tmp_path):
     from rbpf.pipeline import RunJob
 
     part = tmp_path / "part"
-    RunJob(None, part, _config(SAMPLE), progress=False, stop=StopAt(150), checkpoint_every=10).run()
-    assert (part / "trajectory.txt").read_bytes() != (sample_run / "trajectory.txt").read_bytes()   # it did stop
+    m = RunJob(None, part, _config(SAMPLE), progress=False, stop=StopAt(150), checkpoint_every=10).run()
+    # it stopped as Ctrl-C stops it: the outputs of the scans so far, and a checkpoint to go on from
+    assert m["interrupted"] == "SIGINT" and (part / "checkpoint.npz").exists()
+    assert len((part / "trajectory.txt").read_text().splitlines()) == 150
     assert main(["run", "--resume", str(part)]) == 0
     _same(part, sample_run)
 

@@ -7,7 +7,7 @@ import pytest
 from rbpf.cli import main
 from rbpf.accuracy import evaluate_files
 from rbpf.logs import open_log
-from helpers import StopAt, odometry_error
+from helpers import odometry_error
 
 
 @pytest.fixture(scope="module")
@@ -69,11 +69,9 @@ def test_outputs(sim_drift, run_drift):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and 800 <= int.from_bytes(png[16:20], "big") <= 1600
 
 
-def test_same_seed_same_trajectory(sim_drift, run_drift, tmp_path):
-    out = tmp_path / "again"
-    assert main(["run", str(sim_drift / "sim.clf"), "--out", str(out), "--particles", "20",
-                 "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "7"]) == 0
-    assert filecmp.cmp(out / "trajectory.txt", run_drift / "trajectory.txt", shallow=False)
+def test_another_seed_another_trajectory(sim_drift, run_drift, tmp_path):
+    """The seed is the run's one source of randomness: another seed, another trajectory (the same seed gives
+    the same outputs byte for byte: tests/test_determinism.py reproduces whole runs four ways)."""
     other = tmp_path / "other"
     assert main(["run", str(sim_drift / "sim.clf"), "--out", str(other), "--particles", "20",
                  "--linearUpdate", "0.5", "--angularUpdate", "0.5", "--seed", "8"]) == 0
@@ -154,24 +152,6 @@ def test_depletion_warning_names_the_run():
     assert summary["min"] == 1 and summary["mean"] == pytest.approx(sum(counts) / len(counts))
     assert f"for {DEPLETION_WARN} consecutive updates (from update 7)" in warning
     assert ancestry([3] * 7 + [1] * (DEPLETION_WARN - 1) + [2] * 5)[1] is None
-
-
-def test_resume_equals_uninterrupted(sim_drift, tmp_path):
-    from rbpf.config import Config
-    from rbpf.pipeline import RunJob
-
-    cfg = Config(particles=12, linearUpdate=0.5, angularUpdate=0.5, seed=5)
-    full = tmp_path / "full"
-    RunJob(str(sim_drift / "sim.clf"), full, cfg, progress=False).run()
-    part = tmp_path / "part"
-    m = RunJob(str(sim_drift / "sim.clf"), part, cfg, progress=False, stop=StopAt(300),
-               checkpoint_every=7).run()
-    assert m["interrupted"] == "SIGINT" and (part / "checkpoint.npz").exists()
-    assert len((part / "trajectory.txt").read_text().splitlines()) == 300
-    # the CLI, resuming
-    assert main(["run", "--resume", str(part)]) == 0
-    assert (part / "trajectory.txt").read_bytes() == (full / "trajectory.txt").read_bytes()
-    assert (part / "map.npy").read_bytes() == (full / "map.npy").read_bytes()
 
 
 def test_refine_scans_matches_every_scan_against_the_final_map(sim_drift, run_drift, tmp_path):
