@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import resource
+import sys
 
 MB = float(1 << 20)
 
@@ -20,8 +21,9 @@ def resident_mb() -> float:
 
 
 def peak_mb() -> float:
-    """The process's peak resident set so far (MB): ru_maxrss, which Linux counts in KB."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """The process's peak resident set so far (MB): ru_maxrss, which Linux counts in KB and macOS in bytes."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / MB if sys.platform == "darwin" else peak / 1024.0
 
 
 class MemoryLog:
