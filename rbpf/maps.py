@@ -51,11 +51,12 @@ QUALITY_CHUNK = 1 << 20     # cells a step of map_quality
 def map_quality(prob: np.ndarray, occupied=OCCUPIED_THRESH, free=FREE_THRESH) -> dict:
     """Share of observed cells that are confidently occupied / free, and the mean cell entropy (bits); in
     chunks of cells, so that a map of tens of millions of cells costs no float64 copies of itself."""
-    flat = prob.reshape(-1) if prob.flags.c_contiguous else np.ascontiguousarray(prob).reshape(-1)
+    prob = np.atleast_2d(prob)
+    step = max(1, QUALITY_CHUNK // max(prob.shape[1], 1))      # rows a chunk: views, also of a cropped map
     n = n_occ = n_free = n_conf = 0
     ent = 0.0
-    for a in range(0, flat.size, QUALITY_CHUNK):
-        chunk = flat[a:a + QUALITY_CHUNK]
+    for a in range(0, prob.shape[0], step):
+        chunk = prob[a:a + step]
         known = chunk[np.isfinite(chunk)]
         p = np.clip(known.astype(np.float64), 1e-6, 1 - 1e-6)
         ent += float(np.sum(-(p * np.log2(p) + (1 - p) * np.log2(1 - p))))

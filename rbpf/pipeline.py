@@ -313,7 +313,7 @@ class RunJob:
             self.memory.mark("loops")
         # the particles' maps are done with (the viewer's last frame reads the paths, not the maps): their memory
         # goes back before the final map and the refinement take theirs
-        pf.grids.discard()
+        pf.drop_maps()
         t0 = time.perf_counter()
         grids = final_map(st["scans"], cfg, upd_scans, upd_poses, self.skip_bad_lines)
         built = None
