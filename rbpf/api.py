@@ -81,7 +81,7 @@ def run(log=None, out=None, *, config=None, progress: bool | None = False, skip_
 
 
 def open_log(path=None, **options):
-    """The scans of a log (None: the bundled sample), in time order: objects with ``stamp``, ``ranges``,
+    """The scans of a log (None: the bundled sample), in the order taken: objects with ``stamp``, ``ranges``,
     ``angles``, ``laser_pose`` and ``odom``. Options as :func:`rbpf.logs.open_log`."""
     from rbpf.logs import open_log as _open
     from rbpf.prepare import resolve_log

@@ -43,10 +43,15 @@ LOGS = {
     "fr079": ("fr079/fr079.clf", "fr079/fr079.relations", range(3), []),
     "csail": ("csail/mit-csail.clf", None, range(1), []),
     "killian": ("killian/mit-killian.clf.gz", "killian/mit-killian.relations", range(3), []),
+    "intel-none": ("intel/intel.clf", "intel/intel.relations", range(3), ["--odometry", "none"]),
+    "fr079-none": ("fr079/fr079.clf", "fr079/fr079.relations", range(3), ["--odometry", "none"]),
+    "csail-none": ("csail/mit-csail.clf", None, range(3), ["--odometry", "none"]),
 }
 LOG_TITLES = {
     "intel": "Intel", "intel-inverse": "Intel, `--mapModel inverse`", "fr079": "fr079",
     "csail": "mit-csail (relations from its corrected log)", "killian": "MIT Killian Court",
+    "intel-none": "Intel, `--odometry none`", "fr079-none": "fr079, `--odometry none`",
+    "csail-none": "mit-csail, `--odometry none`",
 }
 
 # the text of each section of docs/benchmarks.md, before its table

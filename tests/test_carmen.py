@@ -77,13 +77,28 @@ def test_odometry_from_laser_line_without_odom(tmp_path):
     assert r.stats.odom_source["laser line"] == 1
 
 
-def test_time_order_restored_and_duplicates_dropped(tmp_path):
-    lines = [_flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), t) for t in
-             ("1.000000", "1.500000", "1.200000", "2.000000", "2.000000", "1.900000")]
+def test_a_laser_stream_keeps_its_file_order_and_duplicates_are_dropped(tmp_path):
+    # a logger that stamps buffered scans late prints stamps out of order, not scans: the file's order stays,
+    # each stamp that steps back is counted
+    lines = [_flaser(3, [1, 1, 1], (k, 0, 0), (k, 0, 0), t) for k, t in
+             enumerate(("1.000000", "1.500000", "1.200000", "2.000000", "2.000000", "1.900000"))]
+    lines[4] = lines[3]                                  # the same scan twice
     r = open_log(_write(tmp_path, "".join(lines)))
     got = [s.stamp_str for s in r]
-    assert got == ["1.000000", "1.200000", "1.500000", "1.900000", "2.000000"]
+    assert got == ["1.000000", "1.500000", "1.200000", "2.000000", "1.900000"]
     assert r.stats.skipped["duplicate scan"] == 1
+    assert r.stats.stamps_back == 2 and r.stats.as_dict()["scans_stamped_before_the_previous"] == 2
+
+
+def test_laser_streams_are_merged_by_their_stamps(tmp_path):
+    # the rear laser's lines come late in the file; each stream keeps its order, the two are merged by stamp
+    front = [_flaser(3, [1, 1, 1], (0, 0, 0), (0, 0, 0), t) for t in ("1.000000", "2.000000", "3.000000")]
+    rear = [_flaser(3, [2, 2, 2], (0, 0, 0), (0, 0, 0), t).replace("FLASER", "RLASER")
+            for t in ("1.500000", "2.500000")]
+    r = open_log(_write(tmp_path, front[0] + front[1] + rear[0] + front[2] + rear[1]))
+    got = [(s.stamp_str, float(s.ranges[0])) for s in r]
+    assert got == [("1.000000", 1.0), ("1.500000", 2.0), ("2.000000", 1.0), ("2.500000", 2.0), ("3.000000", 1.0)]
+    assert r.stats.stamps_back == 0
 
 
 def test_scans_that_only_share_a_printed_timestamp_are_kept(tmp_path):

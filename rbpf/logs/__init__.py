@@ -1,4 +1,4 @@
-"""Log readers. Every reader yields :class:`rbpf.logs.scan.Scan` records in time order."""
+"""Log readers. Every reader yields :class:`rbpf.logs.scan.Scan` records in the order the scans were taken."""
 
 from __future__ import annotations
 

@@ -22,18 +22,21 @@ Conventions (see datasets/README.md):
   scan-to-scan odometry step whose forward part is positive while the ODOM velocities between the two scans
   average below -REVERSE_TV has its forward part mirrored, and the odometry continues from the mirrored pose
   (counted in ``stats.odom_source``). A log without such steps is read bit for bit as without the fix.
-- File order need not be time order (one benchmark log's laser stream steps back by up to a second): scans are re-ordered in a bounded
-  window (``reorder_window`` seconds) so the file is streamed, never loaded whole.
+- Order: each laser stream (FLASER, RLASER, ...) is read in file order, the order its scans reached the logger,
+  even where its timestamps step back: a logger that stamps buffered scans late prints stamps out of order,
+  not scans (Intel's laser stream steps back 631 times, by up to 0.9 s, while its odometry in file order
+  moves smoothly; sorted by stamp the same scans turn by 0.4-0.6 rad back and forth). Such steps are counted
+  (``stats.stamps_back``). Several laser streams are merged by their stamps, each scan held at most
+  ``reorder_window`` seconds of log time, so the file is streamed, never loaded whole.
 """
 
 from __future__ import annotations
 
 import bisect
 import gzip
-import heapq
 import math
 import os
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +61,7 @@ class ReadStats:
     comments: int = 0
     scans: int = 0
     shared_stamp: int = 0      # scans kept although their timestamp reads as the previous scan's
+    stamps_back: int = 0       # scans stamped before the scan before them in their stream (kept in file order)
 
     def as_dict(self) -> dict:
         return {
@@ -68,6 +72,7 @@ class ReadStats:
             "comments": self.comments,
             "scans": self.scans,
             "scans_sharing_a_timestamp": self.shared_stamp,
+            "scans_stamped_before_the_previous": self.stamps_back,
         }
 
     def skipped_summary(self) -> str:
@@ -144,7 +149,7 @@ def _add_odom(tok, odom_t, odom_p) -> float:
 
 
 class CarmenReader:
-    """Iterate over the laser scans of a CARMEN log in time order.
+    """Iterate over the laser scans of a CARMEN log in the order they were taken (module docstring: Order).
 
     ``skip_bad_lines``: read on past malformed lines, counting them in ``stats.skipped`` by reason; without
     it the first malformed line raises LogFormatError("FILE:LINE: what is wrong").
@@ -264,20 +269,19 @@ class CarmenReader:
     def __iter__(self):
         odom_t: list[float] = []
         odom_p: list[tuple] = []
-        pending: list = []  # heap of (stamp, seq, payload)
+        streams: dict[str, deque] = {}   # each laser stream's scans not yet emitted, in file order
         newest = -math.inf
-        last_emitted = -math.inf
         last_str = None
         last_scan = None   # (ranges, robot pose) of the scan emitted last
-        seq = 0
+        last_stamp: dict[str, float] = {}
         st = self.stats
 
-        def emit(item):
-            nonlocal last_emitted, last_str, last_scan
-            stamp, _, (stamp_str, ranges, angles, mount, robot, max_range, lineno) = item
-            if stamp < last_emitted:
-                st.skipped["out of time order beyond the reorder window"] += 1
-                return None
+        def emit(kind, item):
+            nonlocal last_str, last_scan
+            stamp, stamp_str, ranges, angles, mount, robot, max_range, lineno = item
+            if stamp < last_stamp.get(kind, -math.inf):
+                st.stamps_back += 1
+            last_stamp[kind] = stamp
             if stamp_str == last_str:
                 if np.array_equal(ranges, last_scan[0]) and np.array_equal(robot, last_scan[1]):
                     st.skipped["duplicate scan"] += 1
@@ -296,13 +300,22 @@ class CarmenReader:
                 st.odom_source["laser line"] += 1
             if odom_t and self.reverse_fix:
                 odom = self._unreverse(stamp, odom, odom_t, odom_p)
-            last_emitted, last_str, last_scan = stamp, stamp_str, (ranges, robot)
+            last_str, last_scan = stamp_str, (ranges, robot)
             # drop odometry that no later scan can need
             cut = bisect.bisect_left(odom_t, stamp - self.reorder_window - self.max_odom_gap)
             if cut > 1000:
                 del odom_t[:cut - 1], odom_p[:cut - 1]
             st.scans += 1
             return Scan(stamp, stamp_str, ranges, angles, mount, odom, max_range, lineno)
+
+        def due(final):
+            """The stream whose first held scan goes next (the earliest stamp of the streams' first scans),
+            once it is ``reorder_window`` behind the newest stamp read (or at the end), else None."""
+            heads = [(q[0][0], kind) for kind, q in streams.items() if q]
+            if not heads:
+                return None
+            stamp, kind = min(heads)
+            return kind if final or stamp < newest - self.reorder_window else None
 
         for lineno, raw in self._lines():
             tok = self._tokens(lineno, raw)
@@ -313,8 +326,8 @@ class CarmenReader:
                 if kind in LASER_TYPES:
                     stamp, stamp_str, ranges, angles, mount, robot, max_range = self._parse_laser(kind, tok, lineno)
                     st.messages[kind] += 1
-                    heapq.heappush(pending, (stamp, seq, (stamp_str, ranges, angles, mount, robot, max_range, lineno)))
-                    seq += 1
+                    streams.setdefault(kind, deque()).append(
+                        (stamp, stamp_str, ranges, angles, mount, robot, max_range, lineno))
                     newest = max(newest, stamp)
                 elif kind == "ODOM":
                     newest = max(newest, _add_odom(tok, odom_t, odom_p))
@@ -330,12 +343,12 @@ class CarmenReader:
             except _Bad as b:
                 self._bad(lineno, b.what, b.reason)
                 continue
-            while pending and pending[0][0] < newest - self.reorder_window:
-                s = emit(heapq.heappop(pending))
+            while (ready := due(False)) is not None:
+                s = emit(ready, streams[ready].popleft())
                 if s is not None:
                     yield s
-        while pending:
-            s = emit(heapq.heappop(pending))
+        while (ready := due(True)) is not None:
+            s = emit(ready, streams[ready].popleft())
             if s is not None:
                 yield s
         if st.scans == 0:
