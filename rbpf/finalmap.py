@@ -51,9 +51,10 @@ def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
 REFINE_COARSE = 4
 
 
-def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512):
+def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512, report=None):
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
-    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad, keeps its pose.
+    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad (rbpf.refine's gate),
+    keeps its pose. ``report``: a dict that gets what became of the scans (:func:`refine_summary`).
 
     The start is a pose the filter has matched already (to a few centimetres), so the climb starts at half
     the filter's steps with one halving fewer: the same finest step, a third fewer evaluations, and no loss
@@ -71,6 +72,8 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
                          f"{cfg.fullnessThreshold}")
     out = traj.copy()
     rows = []
+    status = np.full(out.shape[0], -1, dtype=np.int8)
+    moves = np.zeros((out.shape[0], 2))
     patches = PatchSlots(CLIMB_GROUPS_PER_THREAD * numba.get_num_threads())
     if cfg.iterations >= 1:
         lstep, astep, iterations = 0.5 * cfg.lstep, 0.5 * cfg.astep, cfg.iterations - 1
@@ -93,9 +96,9 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
                 B[c, q, :m] = arrs[c]
             mounts[q] = mount
         climb = Climb(float(lstep), float(astep), int(iterations), REFINE_COARSE, 0, 0)
-        new = refine_batch(grids.view(0), np.ascontiguousarray(out[idx]), Beams(mounts, B[0], B[1], B[2], B[3]),
-                           counts, cfg.kernelSize, cfg.sigma, cfg.lsigma, climb, cfg.minimumScore,
-                           patches.get(max(n, 1)))
+        new, status[idx], moves[idx] = refine_batch(
+            grids.view(0), np.ascontiguousarray(out[idx]), Beams(mounts, B[0], B[1], B[2], B[3]), counts,
+            cfg.kernelSize, cfg.sigma, cfg.lsigma, climb, cfg.minimumScore, patches.get(max(n, 1)))
         out[idx] = new
 
     for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):
@@ -107,7 +110,30 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
             flush(rows)
             rows = []
     flush(rows)
+    if report is not None:
+        report.update(refine_summary(status, moves))
     return out
+
+
+def refine_summary(status, moves) -> dict:
+    """What the refinement did with its scans (``status``: rbpf.refine's codes, -1 for a scan not matched):
+    how many moved, failed their match, climbed beyond the gate or had no beams, and the moves' sizes (the
+    accepted ones' median, 99th percentile and largest; the largest rejected by the gate)."""
+    from rbpf import refine
+
+    def pct(v, q):
+        return float(np.percentile(v, q)) if v.size else 0.0
+
+    ok = status == refine.MOVED
+    beyond = status == refine.BEYOND_GATE
+    return {
+        "scans": int(np.sum(status >= 0)), "moved": int(ok.sum()), "failed": int(np.sum(status == refine.FAILED)),
+        "beyond_gate": int(beyond.sum()), "no_beams": int(np.sum(status == refine.NO_BEAMS)),
+        "gate": [refine.GATE_XY, refine.GATE_THETA],
+        "moved_m": [pct(moves[ok, 0], 50), pct(moves[ok, 0], 99), pct(moves[ok, 0], 100)],
+        "turned_rad": [pct(moves[ok, 1], 50), pct(moves[ok, 1], 99), pct(moves[ok, 1], 100)],
+        "beyond_gate_largest": [pct(moves[beyond, 0], 100), pct(moves[beyond, 1], 100)],
+    }
 
 
 def final_map(scans, cfg, update_scans, update_poses, skip_bad_lines=False):

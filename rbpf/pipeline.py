@@ -77,6 +77,7 @@ class RunJob:
         self.interrupted = None
         self.online = None
         self.online_note = None
+        self.refinement = None     # what the refinement's two rounds did with their scans
         self.memory = MemoryLog()
 
     def run(self) -> dict:
@@ -257,10 +258,13 @@ class RunJob:
         """Round 1: the final map's own scans against it, the scans between updates composed from them with
         odometry; round 2: every scan against the map of the final map's scans at their refined poses."""
         cfg, model = self.cfg, sensor_model(self.cfg)
-        refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines)
+        self.refinement = {"update_scans": {}, "every_scan": {}}
+        refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines,
+                                    report=self.refinement["update_scans"])
         traj = compose_trajectory(upd_scans, refined, st["odom"])
         again = map_along(upd, cfg, refined, log_odds=False)
-        return refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines)
+        return refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines,
+                                 report=self.refinement["every_scan"])
 
     def _picture(self, prob, origin, traj, st) -> None:
         """trajectory.png: the map, the corrected trajectory over it and, thin, the motion input's own path."""

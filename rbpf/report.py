@@ -75,6 +75,7 @@ def run_metrics(job, st, best, loops_info, info, quality) -> dict:
         "mean_match_score": float(st["scores"].mean()) if st["scores"].size else 0.0,
         "read": st["stats"].as_dict(), "map": info, "map_quality": quality,
         "loop_closure_online": (None if job.online is None else job.online.summary()) or job.online_note,
+        "refinement": job.refinement,
         "tiles_peak": tiles, "tile_bytes": pf.grids.tile_bytes,
         "maps_mb_peak": tiles * pf.grids.tile_bytes / 2**20, "stages_s": dict(pf.times),
         "interrupted": job.interrupted,
