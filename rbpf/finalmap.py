@@ -53,8 +53,8 @@ REFINE_COARSE = 4
 
 def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512, report=None):
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
-    pose in ``traj``; a scan whose match fails, or moves further than 0.3 m / 0.2 rad (rbpf.refine's gate),
-    keeps its pose. ``report``: a dict that gets what became of the scans (:func:`refine_summary`).
+    pose in ``traj``; a scan whose match fails, or moves further than rbpf.refine's gate (GATE_XY /
+    GATE_THETA), keeps its pose. ``report``: a dict that gets what became of the scans (:func:`refine_summary`).
 
     The start is a pose the filter has matched already (to a few centimetres), so the climb starts at half
     the filter's steps with one halving fewer: the same finest step, a third fewer evaluations, and no loss

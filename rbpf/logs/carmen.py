@@ -24,9 +24,8 @@ Conventions (see datasets/README.md):
   (counted in ``stats.odom_source``). A log without such steps is read bit for bit as without the fix.
 - Order: each laser stream (FLASER, RLASER, ...) is read in file order, the order its scans reached the logger,
   even where its timestamps step back: a logger that stamps buffered scans late prints stamps out of order,
-  not scans (Intel's laser stream steps back 631 times, by up to 0.9 s, while its odometry in file order
-  moves smoothly; sorted by stamp the same scans turn by 0.4-0.6 rad back and forth). Such steps are counted
-  (``stats.stamps_back``). Several laser streams are merged by their stamps, each scan held at most
+  not scans (its odometry moves smoothly in file order and jumps back and forth in stamp order; see
+  docs/design.md, "The scans' order"). Such steps are counted (``stats.stamps_back``). Several laser streams are merged by their stamps, each scan held at most
   ``reorder_window`` seconds of log time, so the file is streamed, never loaded whole.
 """
 
