@@ -102,6 +102,7 @@ class LoopCloser:
         step = np.hypot(*np.diff(poses[:, :2], axis=0).T) if self.n > 1 else np.zeros(0)
         self.dist = np.concatenate([[0.0], np.cumsum(step)])     # path length at each update
         self.graph = PoseGraph(poses)
+        self.raw = poses.copy()      # the filter's own poses: a match they explain holds them (_match)
         for k in range(self.n - 1):
             z = relative(poses[k], poses[k + 1])
             d = float(np.hypot(z[0], z[1]))
@@ -236,7 +237,26 @@ class LoopCloser:
 
     def _match(self, i, c, pyr, query, guess, half, half_t):
         """(z, score): where the query of node i lies in submap c's frame, searched within ``half`` m and
-        ``half_t`` rad of ``guess``; None where no match counts."""
+        ``half_t`` rad of ``guess`` (the graph's estimate); None where no match counts. Where the filter's
+        own relative pose lies within AGREE_XY_FINE / AGREE_THETA_FINE of the result and explains the query
+        about as well (AMBIGUITY of its score), z is the filter's: once closures elsewhere have bent the
+        graph, its estimate is no longer the filter's matched path, and holding it would pin the bend in
+        place where the scans say the filter was right."""
+        m = self._match_graph(i, c, pyr, query, guess, half, half_t)
+        if m is None:
+            return None
+        z, score = m
+        base = relative(self.raw[c], self.raw[i])
+        d = relative(base, z)
+        if math.hypot(d[0], d[1]) <= AGREE_XY_FINE and abs(d[2]) <= AGREE_THETA_FINE:
+            at_base = cm.branch_and_bound(pyr.levels, cm.geometry(pyr), np.ascontiguousarray(query.T), base,
+                                          _AT_POSE, 0.0)[3]
+            if at_base >= AMBIGUITY * score:
+                return base, score
+        return z, score
+
+    def _match_graph(self, i, c, pyr, query, guess, half, half_t):
+        """:meth:`_match` against the graph's estimate ``guess`` alone."""
         if self.quick:
             held = self._holds(pyr, query, guess)
             if held is not None:
@@ -349,6 +369,7 @@ class LoopCloser:
 
 
 _SMALL_WINDOW = np.array([4.0, 4.0, 0.005, 2.0])   # 20 cm and 20 mrad round a shifted pose
+_AT_POSE = np.array([0.0, 0.0, 0.005, 0.0])        # the score at one pose
 _LOCAL_WINDOW = np.array([10.0, 10.0, 0.005, 3.0])  # 50 cm and 50 mrad round the estimate
 
 
