@@ -185,12 +185,30 @@ def _err(e) -> str:
     return f"{e['trans_mean']:.4f} m, {e['rot_mean']:.3f} deg"
 
 
+def _back_end(metrics) -> str:
+    """How far the loop closure after the filter moved the path (metrics.json ``loop_closure``)."""
+    lc = metrics.get("loop_closure") or {}
+    if "max_correction_m" not in lc:
+        return "off"
+    return f"{lc.get('closures', 0)} closures, moved {lc['max_correction_m']:.3f} m"
+
+
+def _refined(metrics) -> str:
+    """What the refinement's every-scan round did (metrics.json ``refinement``): scans its gate refused, and
+    the largest turn it accepted."""
+    r = (metrics.get("refinement") or {}).get("every_scan")
+    if not r:
+        return "off"
+    return f"{r['beyond_gate']} of {r['scans']} beyond the gate; turned up to {r['turned_rad'][2]:.3f} rad"
+
+
 def accuracy(a) -> int:
     """Each log's runs, one table (and one record, ``accuracy-LOG``) a log."""
     from rbpf.accuracy import evaluate_files
 
     data = ROOT / a.datasets
-    head = ["seed", "`trajectory.txt`", "`trajectory.online.txt`", "wall", "CPU", "peak memory", "final map"]
+    head = ["seed", "`trajectory.txt`", "`trajectory.online.txt`", "wall", "CPU", "peak memory", "final map",
+            "back end", "refinement"]
     with tempfile.TemporaryDirectory() as tmp:
         for name, (log, relations, seeds, extra) in LOGS.items():
             if a.only and name not in a.only:
@@ -211,17 +229,18 @@ def accuracy(a) -> int:
                 r = measure(rbpf("run", data / log, "--out", out, *UPDATES, "--seed", seed, "--quiet", *extra))
                 e = evaluate_files(os.path.join(out, "trajectory.txt"), relations)
                 o = evaluate_files(os.path.join(out, "trajectory.online.txt"), relations)
-                fm = json.loads(Path(out, "metrics.json").read_text()).get("forward_model") or {}
+                metrics = json.loads(Path(out, "metrics.json").read_text())
+                fm = metrics.get("forward_model") or {}
                 fmap = f"forward model, {fm['seconds']:.1f} s" if fm else "inverse model"
                 rows.append([seed, _err(e), _err(o), f"{r['wall_s']:.0f} s", f"{r['cpu_s']:.0f} s",
-                             f"{r['peak_mb']:.0f} MB", fmap])
+                             f"{r['peak_mb']:.0f} MB", fmap, _back_end(metrics), _refined(metrics)])
                 errs.append((e["trans_mean"], e["rot_mean"], o["trans_mean"]))
                 print(name, " | ".join(map(str, rows[-1])), flush=True)
             if a.record and errs:
                 n = len(errs)
                 rows.append([f"mean of {n}", f"**{sum(x[0] for x in errs) / n:.4f} m**, "
                              f"{sum(x[1] for x in errs) / n:.3f} deg", f"{sum(x[2] for x in errs) / n:.4f} m",
-                             "", "", "", ""])
+                             "", "", "", "", "", ""])
                 cmd = f"python scripts/bench.py accuracy --record --only {name}" + \
                       (" --seeds " + " ".join(map(str, a.seeds)) if a.seeds is not None else "")
                 run = " ".join(["rbpf run", log, "--out DIR", *UPDATES, "--seed N", *extra])
