@@ -59,6 +59,52 @@ def test_match_recovers_a_far_offset():
     assert math.hypot(x - true[0], y - true[1]) <= 0.075 and abs(t - true[2]) <= 0.02
 
 
+def _laps(laps=5, step=0.2):
+    """True poses round a rectangle inside _room, ``laps`` times, one every ``step`` m."""
+    corners = np.array([(1.0, 0.7), (3.4, 0.7), (3.4, 2.4), (1.0, 2.4), (1.0, 0.7)])
+    pts = []
+    for a, b in zip(corners[:-1], corners[1:]):
+        n = int(round(np.linalg.norm(b - a) / step))
+        pts += [a + (b - a) * k / n for k in range(n)]
+    xy = np.array(pts * laps)
+    heading = np.arctan2(*(np.roll(xy, -1, axis=0) - xy)[:, ::-1].T)
+    return np.column_stack([xy, heading])
+
+
+def _bent(poses, dist, after, shift):
+    """``poses`` with every pose whose path length exceeds ``after`` moved rigidly by ``shift``."""
+    out = poses.copy()
+    for k in np.nonzero(dist > after)[0]:
+        out[k] = compose(shift, poses[k])
+    return out
+
+
+@pytest.mark.parametrize("filter_off, held", [(0.0, "filter"), (0.5, "graph")])
+def test_a_match_the_filters_pose_explains_holds_it(filter_off, held):
+    """Once closures have bent the graph (here: everything after 25 m of path moved 12 cm), a match whose
+    result the filter's own relative pose explains holds the filter's pose, not the bent estimate; where the
+    filter's pose lies beyond the fine tolerance of the match, the match decides as before."""
+    from rbpf.loops import LoopCloser
+
+    rng = np.random.default_rng(3)
+    world = _room(rng)
+    true = _laps()
+    lc = LoopCloser(true, [_seen_from(world, p) for p in true])
+    lc.graph.poses = _bent(true, lc.dist, 25.0, np.array([0.09, -0.08, 0.0]))
+    lc.raw = _bent(true, lc.dist, 25.0, np.array([filter_off, 0.0, 0.0]))
+    c = int(np.searchsorted(lc.dist, 10.0))
+    i = int(np.searchsorted(lc.dist, 40.0))
+    pyr = lc._submap(c)
+    query = lc._cloud(i, lc._span(i, 10.0, 0.0))
+    guess = relative(lc.graph.poses[c], lc.graph.poses[i])
+    z, score = lc._match(i, c, pyr, query, guess, 1.0, 0.1)
+    assert score > 0.8
+    truth = relative(true[c], true[i])
+    assert math.hypot(*(guess - truth)[:2]) > 0.1          # the bent estimate is 12 cm off
+    expected = relative(lc.raw[c], lc.raw[i]) if held == "filter" else guess
+    assert np.allclose(z, expected, atol=1e-12)
+
+
 def test_smooth_score_and_its_refinement():
     rng = np.random.default_rng(9)
     world = _room(rng)
