@@ -51,10 +51,12 @@ def map_along(scans, cfg, poses, skip_bad_lines=False, log_odds=True):
 REFINE_COARSE = 4
 
 
-def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512, report=None):
+def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batch: int = 512, report=None,
+                      gate=None):
     """Every scan matched against the final map (map 0 of ``grids``) by the hill climb, starting from its
-    pose in ``traj``; a scan whose match fails, or moves further than rbpf.refine's gate (GATE_XY /
-    GATE_THETA), keeps its pose. ``report``: a dict that gets what became of the scans (:func:`refine_summary`).
+    pose in ``traj``; a scan whose match fails, or moves further than ``gate`` (m, rad; None: rbpf.refine's
+    GATE_XY, GATE_THETA), keeps its pose. ``report``: a dict that gets what became of the scans
+    (:func:`refine_summary`).
 
     The start is a pose the filter has matched already (to a few centimetres), so the climb starts at half
     the filter's steps with one halving fewer: the same finest step, a third fewer evaluations, and no loss
@@ -63,13 +65,14 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
     import numba
 
     from rbpf.filter import CLIMB_GROUPS_PER_THREAD
-    from rbpf.refine import refine_batch
+    from rbpf.refine import GATE_THETA, GATE_XY, refine_batch
     from scanmatch.optimize import Climb
     from scanmatch.score import Beams, PatchSlots, used_beams
 
     if grids.occ_thr != cfg.fullnessThreshold:
         raise ValueError(f"the map's cells are occupied above {grids.occ_thr}, the matcher's above "
                          f"{cfg.fullnessThreshold}")
+    gate_xy, gate_theta = (GATE_XY, GATE_THETA) if gate is None else map(float, gate)
     out = traj.copy()
     rows = []
     status = np.full(out.shape[0], -1, dtype=np.int8)
@@ -98,7 +101,8 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
         climb = Climb(float(lstep), float(astep), int(iterations), REFINE_COARSE, 0, 0)
         new, status[idx], moves[idx] = refine_batch(
             grids.view(0), np.ascontiguousarray(out[idx]), Beams(mounts, B[0], B[1], B[2], B[3]), counts,
-            cfg.kernelSize, cfg.sigma, cfg.lsigma, climb, cfg.minimumScore, patches.get(max(n, 1)))
+            cfg.kernelSize, cfg.sigma, cfg.lsigma, climb, cfg.minimumScore, patches.get(max(n, 1)), gate_xy,
+            gate_theta)
         out[idx] = new
 
     for k, scan in enumerate(scan_source(scans, cfg, skip_bad_lines)):
@@ -111,12 +115,13 @@ def refine_trajectory(grids, scans, traj, cfg, model, skip_bad_lines=False, batc
             rows = []
     flush(rows)
     if report is not None:
-        report.update(refine_summary(status, moves))
+        report.update(refine_summary(status, moves, (gate_xy, gate_theta)))
     return out
 
 
-def refine_summary(status, moves) -> dict:
-    """What the refinement did with its scans (``status``: rbpf.refine's codes, -1 for a scan not matched):
+def refine_summary(status, moves, gate=None) -> dict:
+    """What the refinement did with its scans (``status``: rbpf.refine's codes, -1 for a scan not matched;
+    ``gate``: the one it was given, None for rbpf.refine's):
     how many moved, failed their match, climbed beyond the gate or had no beams, and the moves' sizes (the
     accepted ones' median, 99th percentile and largest; the largest rejected by the gate)."""
     from rbpf import refine
@@ -129,7 +134,7 @@ def refine_summary(status, moves) -> dict:
     return {
         "scans": int(np.sum(status >= 0)), "moved": int(ok.sum()), "failed": int(np.sum(status == refine.FAILED)),
         "beyond_gate": int(beyond.sum()), "no_beams": int(np.sum(status == refine.NO_BEAMS)),
-        "gate": [refine.GATE_XY, refine.GATE_THETA],
+        "gate": [refine.GATE_XY, refine.GATE_THETA] if gate is None else [float(g) for g in gate],
         "moved_m": [pct(moves[ok, 0], 50), pct(moves[ok, 0], 99), pct(moves[ok, 0], 100)],
         "turned_rad": [pct(moves[ok, 1], 50), pct(moves[ok, 1], 99), pct(moves[ok, 1], 100)],
         "beyond_gate_largest": [pct(moves[beyond, 0], 100), pct(moves[beyond, 1], 100)],

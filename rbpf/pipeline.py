@@ -254,17 +254,18 @@ class RunJob:
         checkpoint.save(self.out_dir, pf, next_scan, history, self.cfg.to_toml(), self.log)
         pf.times["checkpoints"] = pf.times.get("checkpoints", 0.0) + time.perf_counter() - t0
 
-    def _refine(self, grids, upd, upd_scans, traj, st):
+    def _refine(self, grids, upd, upd_scans, traj, st, gate=None):
         """Round 1: the final map's own scans against it, the scans between updates composed from them with
-        odometry; round 2: every scan against the map of the final map's scans at their refined poses."""
+        odometry; round 2: every scan against the map of the final map's scans at their refined poses.
+        ``gate``: (m, rad) for both rounds, None for rbpf.refine's (scripts/refine_gates.py tries others)."""
         cfg, model = self.cfg, sensor_model(self.cfg)
         self.refinement = {"update_scans": {}, "every_scan": {}}
         refined = refine_trajectory(grids, upd, traj[upd_scans], cfg, model, self.skip_bad_lines,
-                                    report=self.refinement["update_scans"])
+                                    report=self.refinement["update_scans"], gate=gate)
         traj = compose_trajectory(upd_scans, refined, st["odom"])
         again = map_along(upd, cfg, refined, log_odds=False)
         return refine_trajectory(again, st["scans"], traj, cfg, model, self.skip_bad_lines,
-                                 report=self.refinement["every_scan"])
+                                 report=self.refinement["every_scan"], gate=gate)
 
     def _picture(self, prob, origin, traj, st) -> None:
         """trajectory.png: the map, the corrected trajectory over it and, thin, the motion input's own path."""

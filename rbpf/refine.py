@@ -10,8 +10,9 @@ from rbpf.motion import wrap
 from scanmatch.optimize import hill_climb
 from scanmatch.score import Beams, Patches
 
-# a refined pose moves at most this far from its start (m, rad): the start is a pose the filter matched already
-# (to centimetres); a climb that ends further has slid to another wall, not corrected the pose
+# the default gate: a refined pose moves at most this far from its start (m, rad): the start is a pose the
+# filter matched already (to centimetres); a climb that ends further has slid to another wall, not corrected
+# the pose
 GATE_XY = 0.3
 GATE_THETA = 0.2
 # what became of each scan (refine_batch's status)
@@ -19,10 +20,10 @@ MOVED, NO_BEAMS, FAILED, BEYOND_GATE = 0, 1, 2, 3
 
 
 @njit(cache=True, parallel=True)
-def refine_batch(grid, starts, batch, counts, kernel, sigma, lsigma, climb, min_score, patches):
+def refine_batch(grid, starts, batch, counts, kernel, sigma, lsigma, climb, min_score, patches, gate_xy, gate_theta):
     """Hill climb each scan q (``batch``: :data:`scanmatch.score.Beams` with a row a scan, mounts (S, 3) and
     beams bx[q, :counts[q]], ...) from starts[q] on one map; keep the start when the match fails or moves
-    further than GATE_XY / GATE_THETA. The scans run in ``patches.occ.shape[0]`` interleaved groups, each with
+    further than ``gate_xy`` m / ``gate_theta`` rad (the defaults: GATE_XY, GATE_THETA). The scans run in ``patches.occ.shape[0]`` interleaved groups, each with
     its own patch slot (:func:`scanmatch.score.patch_workspace`).
 
     Returns (the poses, each scan's status (MOVED, NO_BEAMS, FAILED, BEYOND_GATE), each climb's move from its
@@ -48,7 +49,7 @@ def refine_batch(grid, starts, batch, counts, kernel, sigma, lsigma, climb, min_
             moves[q, 1] = dt
             if not sc > min_score:
                 status[q] = FAILED
-            elif d < GATE_XY and dt < GATE_THETA:
+            elif d < gate_xy and dt < gate_theta:
                 status[q] = MOVED
                 out[q, 0] = x
                 out[q, 1] = y

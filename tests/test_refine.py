@@ -46,3 +46,30 @@ def test_refine_summary_counts_each_outcome():
     assert (r["scans"], r["moved"], r["failed"], r["beyond_gate"], r["no_beams"]) == (5, 2, 1, 1, 1)
     assert r["moved_m"][2] == 0.03 and r["turned_rad"][2] == 0.004
     assert r["beyond_gate_largest"] == [0.5, 0.1]
+
+
+def test_a_climb_beyond_the_gate_keeps_its_start(sim_exact):
+    """Starts 3-4 cm off the truth: the default gate lets their climbs back, a 1 cm gate refuses them (each
+    keeps its start and is counted beyond the gate) and a 0.01 rad one refuses the turns."""
+    cfg = Config(maxRange=30.0, maxUrange=30.0)
+    scans = list(open_log(sim_exact / "sim.clf"))[:60]
+    truth = np.array([s.odom for s in scans])
+    grid = map_along(scans, cfg, truth, log_odds=False)
+    rng = np.random.default_rng(11)
+    off = rng.uniform(0.03, 0.04, 60) * np.where(rng.random(60) < 0.5, -1.0, 1.0)
+    starts = truth.copy()
+    starts[:, 0] += off
+    wide, tight = {}, {}
+    got = refine_trajectory(grid, scans, starts, cfg, sensor_model(cfg), report=wide)
+    kept = refine_trajectory(grid, scans, starts, cfg, sensor_model(cfg), report=tight, gate=(0.01, 1.0))
+    assert wide["moved"] == 60 and wide["gate"] == [refine.GATE_XY, refine.GATE_THETA]
+    assert np.median(np.abs(got[:, 0] - truth[:, 0])) < 0.01
+    assert tight["gate"] == [0.01, 1.0] and tight["moved"] + tight["beyond_gate"] == 60
+    far = tight["beyond_gate"]
+    assert far >= 50 and tight["beyond_gate_largest"][0] >= 0.01
+    moved = np.hypot(*(kept[:, :2] - starts[:, :2]).T)
+    assert np.sum(moved == 0.0) == far and np.all(moved < 0.01)
+    turns = {}
+    starts[:, 2] += 0.03
+    refine_trajectory(grid, scans, starts, cfg, sensor_model(cfg), report=turns, gate=(1.0, 0.01))
+    assert turns["beyond_gate"] >= 50
