@@ -249,8 +249,7 @@ class LoopCloser:
         base = relative(self.raw[c], self.raw[i])
         d = relative(base, z)
         if math.hypot(d[0], d[1]) <= AGREE_XY_FINE and abs(d[2]) <= AGREE_THETA_FINE:
-            at_base = cm.branch_and_bound(pyr.levels, cm.geometry(pyr), np.ascontiguousarray(query.T), base,
-                                          _AT_POSE, 0.0)[3]
+            at_base = cm.score_at(pyr.levels[0], cm.geometry(pyr), np.ascontiguousarray(query.T), *base)
             if at_base >= AMBIGUITY * score:
                 return base, score
         return z, score
@@ -369,7 +368,6 @@ class LoopCloser:
 
 
 _SMALL_WINDOW = np.array([4.0, 4.0, 0.005, 2.0])   # 20 cm and 20 mrad round a shifted pose
-_AT_POSE = np.array([0.0, 0.0, 0.005, 0.0])        # the score at one pose
 _LOCAL_WINDOW = np.array([10.0, 10.0, 0.005, 3.0])  # 50 cm and 50 mrad round the estimate
 
 

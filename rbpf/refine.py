@@ -23,8 +23,9 @@ MOVED, NO_BEAMS, FAILED, BEYOND_GATE = 0, 1, 2, 3
 def refine_batch(grid, starts, batch, counts, kernel, sigma, lsigma, climb, min_score, patches, gate_xy, gate_theta):
     """Hill climb each scan q (``batch``: :data:`scanmatch.score.Beams` with a row a scan, mounts (S, 3) and
     beams bx[q, :counts[q]], ...) from starts[q] on one map; keep the start when the match fails or moves
-    further than ``gate_xy`` m / ``gate_theta`` rad (the defaults: GATE_XY, GATE_THETA). The scans run in ``patches.occ.shape[0]`` interleaved groups, each with
-    its own patch slot (:func:`scanmatch.score.patch_workspace`).
+    further than ``gate_xy`` m / ``gate_theta`` rad (the defaults: GATE_XY, GATE_THETA). The scans run in
+    ``patches.occ.shape[0]`` interleaved groups, each with its own patch slot
+    (:func:`scanmatch.score.patch_workspace`).
 
     Returns (the poses, each scan's status (MOVED, NO_BEAMS, FAILED, BEYOND_GATE), each climb's move from its
     start: (S, 2) distance m and |turn| rad)."""
