@@ -8,6 +8,7 @@ its table in docs/bench/JOB.json with the date, the commit, the machine and the 
     python scripts/bench.py accuracy --record [--only intel fr079 killian ...] [--seeds 0 1 2]
     python scripts/bench.py speed --record [LOG] [--particles 30 300]
     python scripts/bench.py worlds --record
+    python scripts/bench.py simruns --record [--seeds 0 1 2]
     python scripts/bench.py memory --record [--only intel killian ...]
     python scripts/bench.py render
 
@@ -74,6 +75,13 @@ INTRO = {
         "and from the forward sensor model, the walls found within one cell of the truth (precision / recall), "
         "the share of hits' end points in occupied cells, and the log-likelihood of all beams under each map "
         "(the fitted beam model)."),
+    "simruns": (
+        "The filter at the defaults (no option but the seed) on simulated logs, against the simulator's truth "
+        "(`scripts/sim_runs.py`): the final map's walls within one and two cells of the true ones (precision / "
+        "recall), each path's distance from the true poses, the error on the simulator's relations, the ranges "
+        "the run took from the log, peak memory and wall time. The logger is one like a real ROBOTLASER1 log "
+        "whose max_range field (81.9 m) and no-return codes (81.83, 81.91 m) lie far beyond its real readings; "
+        "its twin drives the same world and path with a plain 30 m laser."),
     "memory": (
         "Where the memory of one `rbpf run` goes (30 particles, `--linearUpdate 0.5 --angularUpdate 0.5 --seed 0`, "
         "one whole process a log): metrics.json's `memory`, the process's resident set at the end of each stage "
@@ -83,7 +91,7 @@ INTRO = {
         "final map's cells and the forward model's rays. The first row is the process before the filter: "
         "Python, numpy, scipy, numba and the loaded kernels."),
 }
-ORDER = ("accuracy", "speed", "memory", "worlds")
+ORDER = ("accuracy", "speed", "memory", "worlds", "simruns")
 STARTED_ON = "unknown"
 
 
@@ -419,6 +427,19 @@ def worlds(a) -> int:
     return 0
 
 
+# ---- simulated logs through the filter -----------------------------------------------------------------
+def simruns(a) -> int:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from sim_runs import table
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = table(Path(tmp), a.seeds or [0, 1, 2])
+    if a.record:
+        cmd = "python scripts/bench.py simruns --record" + (" --seeds " + " ".join(map(str, a.seeds)) if a.seeds else "")
+        record("simruns", cmd, [{"title": "", "rows": rows}])
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="job", required=True)
@@ -426,7 +447,8 @@ def main(argv=None) -> int:
     for name, fn, help_ in (("accuracy", accuracy, "the error on the public logs' relations"),
                             ("speed", speed, "time, CPU and memory for a list of particle counts"),
                             ("memory", memory, "where a run's memory goes, stage by stage"),
-                            ("worlds", worlds, "the known-pose maps of simulated worlds")):
+                            ("worlds", worlds, "the known-pose maps of simulated worlds"),
+                            ("simruns", simruns, "the filter on simulated logs, against their truth")):
         p = sub.add_parser(name, help=help_)
         p.add_argument("--record", action="store_true", help="keep the table in docs/bench and render the page")
         p.add_argument("--datasets", default="../shared/datasets", help="the public logs (relative: to the checkout)")
@@ -435,6 +457,7 @@ def main(argv=None) -> int:
     acc = sub.choices["accuracy"]
     acc.add_argument("--only", nargs="+", choices=list(LOGS), help="these logs only")
     acc.add_argument("--seeds", type=int, nargs="+", help="these seeds instead of each log's own")
+    sub.choices["simruns"].add_argument("--seeds", type=int, nargs="+", help="default: 0 1 2")
     sub.choices["memory"].add_argument("--only", nargs="+", choices=list(LOGS), help="these logs only")
     sp = sub.choices["speed"]
     sp.add_argument("log", nargs="?", help="default: Intel from --datasets, with its relations")

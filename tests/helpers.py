@@ -62,7 +62,10 @@ def wall_cells(walls, origin, res, shape):
     return gt
 
 
-def precision_recall(map_yaml, sim_dir):
+def precision_recall(map_yaml, sim_dir, tolerance=1):
+    """The map's walls (cells above p = 0.65) against the simulator's: the share of them within ``tolerance``
+    cells of a true wall (precision), and the share of the walls the laser saw within ``tolerance`` cells of
+    one of them (recall)."""
     prob, origin, res = read_map(map_yaml)
     occ = np.nan_to_num(prob, nan=0.0) > 0.65
     gt = wall_cells(np.loadtxt(sim_dir / "walls.txt"), origin, res, occ.shape)
@@ -70,7 +73,7 @@ def precision_recall(map_yaml, sim_dir):
     seen = np.zeros_like(occ)
     i0, j0 = int(round(origin[0] / res)), int(round(origin[1] / res))
     seen[obs[:, 1] - j0, obs[:, 0] - i0] = True
-    k = np.ones((3, 3), dtype=bool)          # one cell of tolerance
+    k = np.ones((2 * tolerance + 1, 2 * tolerance + 1), dtype=bool)
     precision = (occ & binary_dilation(gt, k)).sum() / max(occ.sum(), 1)
     recall = (seen & binary_dilation(occ, k)).sum() / max(seen.sum(), 1)
     return precision, recall
