@@ -48,6 +48,26 @@ def test_branch_and_bound_finds_the_exhaustive_best(seed):
         pytest.approx(ref[0], abs=1e-12)
 
 
+@pytest.mark.parametrize("seed", [3, 4])
+def test_branch_and_bound_with_a_floor_finds_the_exhaustive_best(seed):
+    """A floor (min_score) prunes the coarsest blocks too: the best above it is still the exhaustive best, and
+    a floor above the exhaustive best finds nothing."""
+    rng = np.random.default_rng(seed)
+    world = _room(rng)
+    pyr = cm.build_pyramid(world, 0.1, 0.15, 4)
+    true = np.array([1.8, 1.5, 0.1])
+    query = _seen_from(world, true, every=5) + rng.normal(0, 0.01, (1, 2))
+    guess = true + rng.uniform(-0.4, 0.4, 3) * [1, 1, 0.2]
+    cells, steps, da = 6, 5, 0.02
+    window = np.array([cells, steps, da, 3])
+    ref = best_pose_ref(pyr.levels[0], pyr.x0, pyr.y0, pyr.res, query, guess, cells, steps, da)
+    pts = np.ascontiguousarray(query.T)
+    for floor in (0.5 * ref[0], 0.95 * ref[0]):
+        score = cm.branch_and_bound(pyr.levels, cm.geometry(pyr), pts, guess, window, floor)[3]
+        assert score == pytest.approx(ref[0], abs=1e-12)
+    assert cm.branch_and_bound(pyr.levels, cm.geometry(pyr), pts, guess, window, ref[0] + 1e-6)[3] == -1.0
+
+
 def test_match_recovers_a_far_offset():
     rng = np.random.default_rng(5)
     world = _room(rng)
