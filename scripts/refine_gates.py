@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         def _refine(self, grids, upd, upd_scans, traj, st, gate=None):
             for g in gates:
                 t0 = time.perf_counter()
-                got = super()._refine(grids, upd, upd_scans, traj.copy(), st, gate=g)
+                got = super()._refine(grids, upd, upd_scans, traj, st, gate=g)
                 e = evaluate(st["stamps"], np.asarray(got), relations)
                 r1, r2 = self.refinement["update_scans"], self.refinement["every_scan"]
                 rows.append((g, e["trans_mean"], e["rot_mean"], r1["beyond_gate"], r2["beyond_gate"],

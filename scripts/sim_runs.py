@@ -16,11 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +27,8 @@ from rbpf.outputs import read_trajectory
 from rbpf.sim import SimConfig, simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench import measure, rbpf  # noqa: E402  (whole processes, timed as the bench times them)
 from helpers import precision_recall  # noqa: E402  (the tests' wall figures, the same as the suite's)
 
 LOGS = {
@@ -57,16 +56,7 @@ def run(name, sc, root: Path, seed: int) -> list:
     if not (d / "sim.clf").exists():
         simulate(d, sc)
     out = d / f"run{seed}"
-    cmd = [sys.executable, "-m", "rbpf.cli", "run", str(d / "sim.clf"), "--out", str(out), "--seed", str(seed),
-           "--quiet"]
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    err = p.stderr.read()
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.stderr.write(err)
-        raise SystemExit(f"sim_runs: {' '.join(cmd)} failed")
+    run_ = measure(rbpf("run", d / "sim.clf", "--out", out, "--seed", seed, "--quiet"))
     p1, r1 = precision_recall(out / "map.yaml", d)
     p2, r2 = precision_recall(out / "map.yaml", d, tolerance=2)
     stamps, poses = read_trajectory(out / "trajectory.txt")
@@ -77,7 +67,7 @@ def run(name, sc, root: Path, seed: int) -> list:
             _from_truth(out / "trajectory.txt", truth), _from_truth(out / "trajectory.online.txt", truth),
             f"{rel['trans_mean']:.4f} m, {rel['rot_mean']:.3f} deg",
             f"maxRange {ranges['maxRange']:.2f} m, maxUrange {ranges['maxUrange']:g} m",
-            f"{ru.ru_maxrss / 1024.0:.0f} MB", f"{wall:.0f} s"]
+            f"{run_['peak_mb']:.0f} MB", f"{run_['wall_s']:.0f} s"]
 
 
 def table(root: Path, seeds, only=None) -> list:
